@@ -4,6 +4,25 @@ Subpackages:
     games   -- racing-agnostic GNEP builder, parametric MCP, our own MCP solvers, certificates
     racing  -- tracks, the kinematic bicycle, the racing dynamic game
     envs    -- the PettingZoo racing env and the Gymnasium alpha-selection env
+
+The racing env is importable from the top level (loaded on first use, so that
+``import gne_racing_env.games`` stays light)::
+
+    from gne_racing_env import parallel_env
+    env = parallel_env(track="L", n_cars=2, render_mode=None)
 """
 
 __version__ = "0.1.0"
+
+_LAZY = {"parallel_env": "envs", "env": "envs", "RacingEnv": "envs", "save_episode": "envs",
+         "Track": "racing", "make_track": "racing", "TRACK_NAMES": "racing", "Vehicle": "racing",
+         "VehicleParams": "racing"}
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

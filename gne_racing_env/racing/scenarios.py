@@ -1,0 +1,116 @@
+"""Start-state samplers for races (RACING.md): the paper's Monte Carlo start, the solver study, a grid.
+
+Every sampler returns ``{agent: state}`` with full states ``[v, e_psi, s, e_y, X, Y]``
+(``s`` unwrapped: a car behind the start line of a loop has ``s < 0``), agents named
+``car_0``, ``car_1``, ... Random samplers resample until the start is clear: no car-car
+contact and every car body inside the track (checked with the env's pymunk contact model).
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from .track import Track
+from .vehicle import VehicleParams
+
+__all__ = ["PAPER_MC_V_MAX", "sample_paper_mc", "sample_reliability_start", "grid_start", "SCENARIOS",
+           "start_is_clear"]
+
+#: Top speeds (m/s) of the paper's Monte Carlo: ``car_0`` the trailing faster ego, ``car_1`` the opponent.
+PAPER_MC_V_MAX = (3.0, 2.85)
+_MAX_RESAMPLES = 1000
+
+
+def _state(track: Track, v: float, s: float, e_y: float, e_psi: float = 0.0) -> np.ndarray:
+    X, Y, _ = track.frenet_to_global(s, e_y)
+    return np.array([v, e_psi, s, e_y, float(X), float(Y)])
+
+
+@lru_cache(maxsize=8)
+def _contact_model(track: Track, sizes: tuple):
+    from ..envs.contact import ContactModel  # the contact model lives with the env
+
+    return ContactModel(track, sizes)
+
+
+def start_is_clear(track: Track, states, params=VehicleParams()) -> bool:
+    """True when no two cars touch and every car body is inside the track.
+
+    ``states``: ``{agent: 6-state}`` or a sequence of 6-states; ``params``: one
+    :class:`VehicleParams` for all cars or one per car (their body sizes are used).
+    """
+    rows = np.array(list(states.values()) if isinstance(states, dict) else states, dtype=float)
+    per_car = params if isinstance(params, (list, tuple)) else [params] * len(rows)
+    model = _contact_model(track, tuple((p.length, p.width) for p in per_car))
+    psi = track.heading(rows[:, 2]) + rows[:, 1]
+    model.set_poses(rows[:, 4], rows[:, 5], psi)
+    contacts, touches = model.detect(range(len(rows)))
+    return not contacts and not touches.any() and bool(np.all(np.abs(rows[:, 3]) < track.half_width))
+
+
+def _sample_until_clear(track, draw):
+    for _ in range(_MAX_RESAMPLES):
+        states = draw()
+        if start_is_clear(track, states):
+            return states
+    raise ValueError(f"no clear start found in {_MAX_RESAMPLES} draws on track {track.name!r}")
+
+
+def sample_paper_mc(track: Track, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The paper's randomized Monte Carlo start (RACING.md table), ``H`` the half width.
+
+    Opponent ``car_1``: ``s ~ U[0, L]``, ``v ~ U[1, 2]`` m/s. Ego ``car_0``: ``s`` behind by
+    ``U[1.5, 1.75]`` m, ``v`` faster by ``U[0.25, 0.75]`` m/s, ``e_y ~ U[-H/3, H/3]``; the
+    opponent's ``e_y`` is the ego's plus ``U[-H/8, H/8]``. Both start aligned (``e_psi = 0``).
+    Use with top speeds :data:`PAPER_MC_V_MAX`.
+    """
+    H = track.half_width
+
+    def draw():
+        s_opp = rng.uniform(0.0, track.length)
+        v_opp = rng.uniform(1.0, 2.0)
+        e_y_ego = rng.uniform(-H / 3, H / 3)
+        ego = _state(track, v_opp + rng.uniform(0.25, 0.75), s_opp + rng.uniform(-1.75, -1.5), e_y_ego)
+        opp = _state(track, v_opp, s_opp, e_y_ego + rng.uniform(-H / 8, H / 8))
+        return {"car_0": ego, "car_1": opp}
+
+    return _sample_until_clear(track, draw)
+
+
+def sample_reliability_start(track: Track, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A random two-car start of the DG-SQP-style solver reliability study (RACING.md).
+
+    ``car_0``: ``s ~ U[0, L]``, ``e_y ~ U[-(H-0.1), H-0.1]``, ``v ~ U[1.5, 2.5]`` m/s;
+    ``car_1``: ``s`` within ``U[-0.55, 0.55]`` m of car_0, its own ``e_y`` from the same
+    range, ``v`` = car_0's times ``U[0.75, 1.25]``; resampled while the cars touch.
+    """
+    H = track.half_width
+
+    def draw():
+        s0, v0 = rng.uniform(0.0, track.length), rng.uniform(1.5, 2.5)
+        car_0 = _state(track, v0, s0, rng.uniform(-(H - 0.1), H - 0.1))
+        car_1 = _state(track, v0 * rng.uniform(0.75, 1.25), s0 + rng.uniform(-0.55, 0.55),
+                       rng.uniform(-(H - 0.1), H - 0.1))
+        return {"car_0": car_0, "car_1": car_1}
+
+    return _sample_until_clear(track, draw)
+
+
+def grid_start(track: Track, n_cars: int, spacing: float = 0.6, v: float = 1.0) -> dict[str, np.ndarray]:
+    """A deterministic staggered grid: ``car_0`` in front at ``s = 0.5 + (n-1) spacing`` m,
+    each next car ``spacing`` m behind, alternating ``e_y = +H/3`` and ``-H/3``, speed ``v``."""
+    H = track.half_width
+    front = 0.5 + (n_cars - 1) * spacing
+    return {f"car_{i}": _state(track, v, front - i * spacing, H / 3 if i % 2 == 0 else -H / 3)
+            for i in range(n_cars)}
+
+
+#: Named scenarios for ``env.reset(options={"scenario": name})``: ``(track, rng, n_cars) -> states``.
+SCENARIOS = {
+    "grid": lambda track, rng, n_cars: grid_start(track, n_cars),
+    "paper_mc": lambda track, rng, n_cars: sample_paper_mc(track, rng),
+    "reliability": lambda track, rng, n_cars: sample_reliability_start(track, rng),
+}
+#: Scenarios defined for two cars only.
+TWO_CAR_SCENARIOS = ("paper_mc", "reliability")

@@ -1,0 +1,115 @@
+"""Rendering: pixel colours where cars, track and plans are, plans used once, GIF round trip, bad input."""
+import importlib.util
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+
+from gne_racing_env import parallel_env  # noqa: E402
+from gne_racing_env.envs import save_episode  # noqa: E402
+from gne_racing_env.envs.rendering import BACKGROUND, CAR_COLORS, SURFACE, Renderer  # noqa: E402
+from gne_racing_env.racing import make_track  # noqa: E402
+
+
+def pixel(frame, renderer, xy):
+    col, row = np.round(renderer.to_pixels(np.asarray(xy, dtype=float))).astype(int)
+    return tuple(int(c) for c in frame[row, col])
+
+
+@pytest.fixture()
+def race():
+    env = parallel_env(track="L", render_mode="rgb_array")
+    env.reset()
+    return env
+
+
+def test_frame_shows_cars_track_and_background(race):
+    frame = race.render()
+    r = race._renderer
+    assert frame.dtype == np.uint8 and frame.shape == (r.size[1], r.size[0], 3)
+    track = race.track
+    for i, (agent, state) in enumerate(race.states.items()):
+        assert pixel(frame, r, state[4:6]) == CAR_COLORS[i], agent
+    X, Y, _ = track.frenet_to_global(8.0, track.half_width / 2)  # on the asphalt, no car near
+    assert pixel(frame, r, [X, Y]) == SURFACE
+    X, Y, _ = track.frenet_to_global(8.0, track.half_width + 0.2)  # beside the track
+    assert pixel(frame, r, [X, Y]) == BACKGROUND
+
+
+def test_pixel_mapping_scale_and_orientation():
+    r = Renderer(make_track("straight"), width_px=500)
+    a, b, c = r.to_pixels(np.array([[1.0, 0.0], [3.0, 0.0], [1.0, 0.5]]))
+    assert b[0] - a[0] == pytest.approx(2.0 * r.scale) and b[1] == pytest.approx(a[1])
+    assert c[1] == pytest.approx(a[1] - 0.5 * r.scale)  # +Y is up on screen
+    assert r.size[0] == 500 and r.size[1] == 100  # aspect clipped to width / 5
+
+
+def test_plan_overlay_is_drawn_once(race):
+    track = race.track
+    s = np.linspace(6.0, 8.0, 15)
+    X, Y, _ = track.frenet_to_global(s, 0.25)
+    race.set_plan("car_1", np.column_stack([X, Y]))
+    r = Renderer(track)
+    with_plan = race.render()
+    middle = [X[7], Y[7]]
+    assert pixel(with_plan, r, middle) == CAR_COLORS[1]
+    assert pixel(race.render(), r, middle) == SURFACE  # used for one frame only
+    race.set_plan("car_1", np.column_stack([X, Y]))
+    race.set_plan("car_1", None)
+    assert pixel(race.render(), r, middle) == SURFACE
+
+
+def test_gif_round_trip(tmp_path, race):
+    import imageio.v3 as iio
+
+    frames = []
+    for _ in range(4):
+        race.step({a: [1.0, 0.1] for a in race.agents})
+        frames.append(race.render())
+    path = save_episode(frames, tmp_path / "race.gif", fps=5)
+    back = iio.imread(path, index=None)
+    assert back.shape[0] == 4 and back.shape[1:3] == frames[0].shape[:2]
+    np.testing.assert_array_equal(back[..., :3], np.stack(frames))  # few colours: the palette is exact
+    assert iio.immeta(path, index=0)["duration"] == 200  # ms per frame at 5 fps
+
+
+def test_save_episode_bad_input(tmp_path, race):
+    frame = race.render()
+    with pytest.raises(ValueError, match="no frames"):
+        save_episode([], tmp_path / "x.gif")
+    with pytest.raises(ValueError, match="extension"):
+        save_episode([frame], tmp_path / "x.avi")
+    with pytest.raises(ValueError, match="one shape"):
+        save_episode([frame, frame[:10]], tmp_path / "x.gif")
+    with pytest.raises(ValueError, match="fps"):
+        save_episode([frame], tmp_path / "x.gif", fps=0)
+    if importlib.util.find_spec("imageio_ffmpeg") is None:
+        with pytest.raises(ValueError, match="imageio-ffmpeg"):
+            save_episode([frame], tmp_path / "x.mp4")
+
+
+def test_human_mode_draws_a_window_and_closes():
+    import matplotlib.pyplot as plt
+
+    env = parallel_env(track="curve", render_mode="human")
+    before = len(plt.get_fignums())
+    env.reset()  # human mode renders on reset and step
+    env.step({a: [0.5, 0.0] for a in env.agents})
+    assert env.render() is None and len(plt.get_fignums()) == before + 1
+    env.close()
+    assert len(plt.get_fignums()) == before
+
+
+def test_render_without_mode_and_bad_plans(race):
+    env = parallel_env(track="L")
+    env.reset()
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+    with pytest.raises(KeyError, match="unknown agent"):
+        race.set_plan("car_5", np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"\(N, 2\)"):
+        race.set_plan("car_0", np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        race.set_plan("car_0", np.full((3, 2), np.nan))
