@@ -1,0 +1,250 @@
+"""The parametric mixed complementarity problem: ``lb <= z <= ub  ⟂  F(z; theta)``.
+
+Find ``z`` with ``lb <= z <= ub`` such that, for every component ``j``,
+
+    z_j = lb_j  =>  F_j >= 0,     lb_j < z_j < ub_j  =>  F_j = 0,     z_j = ub_j  =>  F_j <= 0.
+
+:class:`ParametricMCP` builds ``F``, its sparse Jacobian ``dF/dz`` (fixed CSC pattern, the
+diagonal always included) and ``dF/dtheta`` ONCE from CasADi expressions, as CasADi
+``Function`` s called through preallocated buffers (one call plus an array copy per
+evaluation). Changing ``theta`` never rebuilds or recompiles anything. Optionally the
+functions are compiled to C (``jit``), cached on disk by a hash of the generated source.
+
+Example (PATH's 4x4 LCP)::
+
+    mcp = ParametricMCP.linear(M, q, lb=0)
+    res = mcp.solve()            # res.z ~ (2.8, 0, 0.8, 1.2)
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from .solvers import MCPResult, natural_residual, solve_mcp
+from .solvers.base import check_bounds, check_point
+
+#: Where compiled CasADi functions are cached (override with ``GNE_RACING_CACHE``).
+CACHE_DIR = Path(os.environ.get("GNE_RACING_CACHE", Path(tempfile.gettempdir()) / "gne_racing_cache"))
+
+
+class _BufferedFunction:
+    """A CasADi ``Function`` ``(z, theta) -> out`` evaluated through fixed numpy buffers.
+
+    ``out`` holds the output's structural nonzeros (column-major = CSC order). Not
+    thread-safe: one instance owns its buffers.
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self.z = np.zeros(fn.nnz_in(0))
+        self.theta = np.zeros(fn.nnz_in(1))
+        self.out = np.zeros(fn.nnz_out(0))
+        self._buf, self._eval = fn.buffer()
+        self._buf.set_arg(0, memoryview(self.z))
+        self._buf.set_arg(1, memoryview(self.theta))
+        self._buf.set_res(0, memoryview(self.out))
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        """Output nonzeros at ``z`` with the currently set ``theta`` (a fresh array)."""
+        self.z[:] = z
+        self._eval()
+        return self.out.copy()
+
+
+class _BoundJacobian:
+    """``dF/dz`` with ``theta`` fixed: ``jac(z)`` gives CSC, ``jac.values(z)`` only its
+    nonzeros on the fixed pattern ``(indptr, indices)`` (the solvers' fast path)."""
+
+    def __init__(self, fn: _BufferedFunction, indptr: np.ndarray, indices: np.ndarray):
+        self.values = fn
+        self.indptr, self.indices = indptr, indices
+        self.n = indptr.size - 1
+
+    def __call__(self, z: np.ndarray) -> sp.csc_matrix:
+        return sp.csc_matrix((self.values(z), self.indices, self.indptr), shape=(self.n, self.n))
+
+
+def compiler_available() -> bool:
+    """Whether a C compiler for :func:`compile_functions` is on ``PATH``."""
+    return shutil.which(os.environ.get("CC", "gcc")) is not None
+
+
+def compile_functions(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)) -> list[ca.Function]:
+    """The same functions compiled to C and loaded with ``ca.external``.
+
+    The shared library is cached in :data:`CACHE_DIR` under a hash of the generated source,
+    so the same problem compiles once per machine. Raises ``RuntimeError`` when compiling fails.
+    """
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        cg.add(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        cg.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_bytes()
+        key = hashlib.sha256(source + " ".join(flags).encode()).hexdigest()[:20]
+        lib = CACHE_DIR / f"{name}_{key}.so"
+        if not lib.exists():
+            CACHE_DIR.mkdir(parents=True, exist_ok=True)
+            partial = lib.with_suffix(f".{os.getpid()}.tmp")
+            cmd = [os.environ.get("CC", "gcc"), *flags, "-shared", "-fPIC", str(Path(tmp, f"{name}.c")),
+                   "-o", str(partial), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"compiling {name} failed: {proc.stderr.strip()[:500]}")
+            os.replace(partial, lib)
+    return [ca.external(f.name(), str(lib)) for f in functions]
+
+
+class ParametricMCP:
+    """Box MCP ``lb <= z <= ub ⟂ F(z; theta)`` built once from CasADi expressions.
+
+    Parameters
+    ----------
+    F, z : CasADi column expressions of equal length ``n``; ``z`` purely symbolic.
+    theta : symbolic parameter column (``n_theta`` entries) or ``None``.
+    lb, ub : bounds (``None`` = unbounded; scalars broadcast; ``-inf``/``inf`` allowed).
+    name : a name for the CasADi functions (and compiled artefacts).
+    jit : compile F and its Jacobians to C (cached on disk; ``RuntimeError`` if compiling
+        fails). Default off, by measurement: CasADi's virtual machine evaluates the
+        310-variable interacting game's F and J in ~20 us, under 10% of a Newton iteration;
+        on the racing game (a 227k-instruction Jacobian) ``gcc -O0`` needed 115 s and the
+        compiled Jacobian was only ~10% faster (4.1 vs 4.5 ms), ``-O1`` took minutes and GBs.
+
+    Evaluation is not thread-safe (one set of buffers per instance).
+    """
+
+    def __init__(self, F, z, theta=None, lb=None, ub=None, *, name: str = "mcp", jit: bool | None = None):
+        if not isinstance(z, (ca.SX, ca.MX)) or not z.is_column() or not z.is_valid_input():
+            raise ValueError("z must be a purely symbolic CasADi column (e.g. ca.SX.sym('z', n))")
+        if theta is None:
+            theta = type(z).sym("theta", 0)
+        if not isinstance(theta, (ca.SX, ca.MX)) or not theta.is_column() or not theta.is_valid_input():
+            raise ValueError("theta must be a purely symbolic CasADi column or None")
+        F = type(z)(F) if not isinstance(F, (ca.SX, ca.MX)) else F
+        if not F.is_column() or F.numel() != z.numel():
+            raise ValueError(f"F must be a column with as many entries as z ({z.numel()}), got shape {F.shape}")
+        if not name.isidentifier():
+            raise ValueError(f"name must be an identifier, got {name!r}")
+        self.n = z.numel()
+        self.n_theta = theta.numel()
+        self.lb, self.ub = check_bounds(lb, ub, self.n)
+        self.name = name
+        J = ca.jacobian(F, z)
+        pattern = J.sparsity() + ca.Sparsity.diag(self.n)
+        J = ca.project(J, pattern)
+        P = ca.jacobian(F, theta)
+        functions = [ca.Function(f"{name}_F", [z, theta], [ca.densify(F)]),
+                     ca.Function(f"{name}_J", [z, theta], [J]),
+                     ca.Function(f"{name}_P", [z, theta], [P])]
+        self.compiled = False
+        if jit:
+            functions = compile_functions(functions, name)
+            self.compiled = True
+        self._F, self._J, self._P = (_BufferedFunction(f) for f in functions)
+        self._J_indptr = np.asarray(pattern.colind(), dtype=np.int32)
+        self._J_indices = np.asarray(pattern.row(), dtype=np.int32)
+        sP = P.sparsity()
+        self._P_indptr = np.asarray(sP.colind(), dtype=np.int32)
+        self._P_indices = np.asarray(sP.row(), dtype=np.int32)
+        self._raw = None
+
+    # -- construction from numpy -------------------------------------------------------------
+    @classmethod
+    def from_functions(cls, F: Callable[[np.ndarray], np.ndarray],
+                       J: Callable[[np.ndarray], "np.ndarray | sp.spmatrix"], lb, ub, *,
+                       n: int | None = None) -> "ParametricMCP":
+        """A raw MCP without parameters from numpy callables ``F(z) -> (n,)`` and
+        ``J(z) -> (n, n)`` (dense or sparse). ``n`` defaults to the length of the bounds."""
+        if n is None:
+            n = max(np.size(lb), np.size(ub))
+        self = cls.__new__(cls)
+        self.n, self.n_theta, self.name, self.compiled = int(n), 0, "mcp", False
+        self.lb, self.ub = check_bounds(lb, ub, self.n)
+        self._raw = (F, J)
+        return self
+
+    @classmethod
+    def linear(cls, M, q, lb=None, ub=None) -> "ParametricMCP":
+        """The (box-)LCP ``lb <= z <= ub ⟂ M z + q`` (``M`` dense or sparse ``(n, n)``)."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        n = q.size
+        M = sp.coo_matrix(M, dtype=float)
+        if M.shape != (n, n):
+            raise ValueError(f"M must be ({n}, {n}) to match q, got {M.shape}")
+        if not (np.all(np.isfinite(M.data)) and np.all(np.isfinite(q))):
+            raise ValueError("M and q must be finite")
+        diag = np.arange(n)
+        Mc = sp.csc_matrix((np.concatenate([M.data, np.zeros(n)]),
+                            (np.concatenate([M.row, diag]), np.concatenate([M.col, diag]))), shape=(n, n))
+        Mc.sum_duplicates()  # explicit zero diagonal kept: a fixed pattern for the solvers
+        return cls.from_functions(lambda z: Mc @ z + q, lambda z: Mc, lb, ub, n=n)
+
+    # -- evaluation -----------------------------------------------------------------------
+    def _theta(self, theta) -> np.ndarray:
+        if theta is None:
+            if self.n_theta:
+                raise ValueError(f"this MCP has {self.n_theta} parameters: theta is required")
+            return np.zeros(0)
+        return check_point(theta, self.n_theta, "theta")
+
+    def _bind(self, theta) -> tuple[Callable, Callable]:
+        """``(fun, jac)`` of ``z`` alone, with ``theta`` fixed (checked once)."""
+        th = self._theta(theta)
+        if self._raw is not None:
+            F, J = self._raw
+            return (lambda z: np.asarray(F(z), dtype=float).reshape(-1)), J
+        self._F.theta[:] = th
+        self._J.theta[:] = th
+        return self._F, _BoundJacobian(self._J, self._J_indptr, self._J_indices)
+
+    def residual(self, z, theta=None) -> np.ndarray:
+        """``F(z; theta)``, shape ``(n,)``."""
+        fun, _ = self._bind(theta)
+        return fun(check_point(z, self.n, "z"))
+
+    def jacobian(self, z, theta=None) -> sp.csc_matrix:
+        """``dF/dz`` at ``(z, theta)``: CSC, the same pattern every call (diagonal included)."""
+        _, jac = self._bind(theta)
+        return sp.csc_matrix(jac(check_point(z, self.n, "z")))
+
+    def parameter_jacobian(self, z, theta=None) -> sp.csc_matrix:
+        """``dF/dtheta`` at ``(z, theta)``, CSC of shape ``(n, n_theta)`` (for sensitivities)."""
+        if self._raw is not None:
+            return sp.csc_matrix((self.n, 0))
+        z = check_point(z, self.n, "z")
+        self._P.theta[:] = self._theta(theta)
+        return sp.csc_matrix((self._P(z), self._P_indices, self._P_indptr), shape=(self.n, self.n_theta))
+
+    def natural_residual(self, z, theta=None) -> float:
+        """``||z - clip(z - F(z; theta), lb, ub)||_inf``: zero exactly at solutions."""
+        z = check_point(z, self.n, "z")
+        return natural_residual(z, self.residual(z, theta), self.lb, self.ub)
+
+    # -- solving --------------------------------------------------------------------------
+    def solve(self, theta=None, z0=None, *, method: str = "auto", tol: float = 1e-8, max_iter: int = 500,
+              time_limit: float = 10.0, warm_start: bool = False, **options) -> MCPResult:
+        """Solve for ``z`` at parameters ``theta`` from ``z0`` (default: zeros, a cold start).
+
+        ``warm_start=True`` says ``z0`` is near a solution (e.g. the previous MPC solution,
+        shifted): the fast Newton method goes first. See :func:`~.solvers.solve_mcp` for
+        ``method``, ``tol`` (natural residual, inf-norm), ``max_iter``, ``time_limit`` (s)
+        and ``options``. Raises ``ValueError`` on bad ``theta``/``z0``; solver failures come
+        back as ``converged=False`` with a ``status``.
+        """
+        if z0 is None:
+            if warm_start:
+                raise ValueError("warm_start=True needs z0")
+            z0 = np.zeros(self.n)
+        z0 = check_point(z0, self.n, "z0")
+        fun, jac = self._bind(theta)
+        return solve_mcp(fun, jac, self.lb, self.ub, z0, method=method, tol=tol, max_iter=max_iter,
+                         time_limit=time_limit, warm_start=warm_start, **options)

@@ -1,0 +1,129 @@
+"""``solve_mcp``: one entry point for the box-MCP solvers, with input checks and ``method="auto"``.
+
+``auto`` is a small portfolio, chosen by measurement (``benchmarks/mcp_bench.py``):
+
+- cold start: interior point until the natural residual is ``<= polish_tol``, then
+  semismooth Newton polishes to ``tol`` (a few iterations, quadratic convergence); if the
+  polish fails the interior point continues to ``tol`` from where it stopped;
+- warm start: semismooth Newton first (it converges in a few steps from a nearby solution);
+- when a stage fails (stalls or diverges), the next one of :data:`COLD_STAGES` runs:
+  Newton from the start, the interior point with a stronger regularization, Newton with a
+  monotone line search, the interior point from the best point reached so far. On the
+  nonconvex interacting game these rescue different instances.
+
+The failure reported is a divergence if any stage diverged, else the stage with the
+smallest residual; its ``message`` lists every stage. All stages share one iteration and
+wall-time budget.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from .base import Limits, MCPResult, check_bounds, check_point
+from .interior_point import interior_point
+from .semismooth_newton import semismooth_newton
+
+METHODS = ("auto", "interior_point", "semismooth_newton")
+_ALIASES = {"ip": "interior_point", "newton": "semismooth_newton", "fb": "semismooth_newton"}
+
+
+def solve_mcp(
+    fun: Callable[[np.ndarray], np.ndarray],
+    jac: Callable[[np.ndarray], sp.spmatrix],
+    lb,
+    ub,
+    z0,
+    *,
+    method: str = "auto",
+    tol: float = 1e-8,
+    max_iter: int = 500,
+    time_limit: float = 10.0,
+    warm_start: bool = False,
+    polish_tol: float = 1e-2,
+    **options,
+) -> MCPResult:
+    """Solve ``lb <= z <= ub ⟂ F(z)`` from ``z0``.
+
+    ``fun(z) -> F(z)`` (shape ``(n,)``), ``jac(z) -> dF/dz`` (sparse or dense ``(n, n)``).
+    ``method``: ``"auto"``, ``"interior_point"`` (``"ip"``) or ``"semismooth_newton"``
+    (``"newton"``, ``"fb"``). ``tol``: natural-residual tolerance (inf-norm);
+    ``max_iter``: total Newton iterations; ``time_limit``: wall time in seconds;
+    ``warm_start``: ``z0`` is close to a solution (e.g. a shifted previous solution).
+    Extra ``options`` go to the chosen method (for ``auto``: keys prefixed ``ip_``/``newton_``).
+    Raises ``ValueError`` on bad bounds, a bad ``z0`` or an unknown method.
+    """
+    method = _ALIASES.get(method, method)
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS + tuple(_ALIASES)}")
+    if not tol > 0:
+        raise ValueError(f"tol must be > 0, got {tol}")
+    z0 = check_point(z0, np.size(z0))
+    lb, ub = check_bounds(lb, ub, z0.size)
+    limits = Limits(max_iter, time_limit)
+    common = dict(tol=tol, limits=limits)
+    if method == "interior_point":
+        return interior_point(fun, jac, lb, ub, z0, warm_start=warm_start, **common, **options)
+    if method == "semismooth_newton":
+        return semismooth_newton(fun, jac, lb, ub, z0, **common, **options)
+    ip_opts = {k[3:]: v for k, v in options.items() if k.startswith("ip_")}
+    nt_opts = {k[7:]: v for k, v in options.items() if k.startswith("newton_")}
+    unknown = set(options) - {"ip_" + k for k in ip_opts} - {"newton_" + k for k in nt_opts}
+    if unknown:
+        raise ValueError(f"unknown options for method='auto': {sorted(unknown)} (prefix with ip_ or newton_)")
+    tried: list[MCPResult] = []
+
+    def finish(res: MCPResult) -> MCPResult:
+        res.method = "auto/" + res.method
+        res.iterations = limits.used
+        res.solve_time = limits.elapsed()
+        return res
+
+    def out_of_budget(res: MCPResult) -> bool:
+        return res.status in ("time_limit", "max_iterations")
+
+    def newton(start: np.ndarray, variant: dict) -> MCPResult:
+        return semismooth_newton(fun, jac, lb, ub, start, **common, **{**variant, **nt_opts})
+
+    def interior_then_polish(start: np.ndarray, variant: dict) -> MCPResult:
+        """Interior point to ``polish_tol``, Newton polish to ``tol``, else the interior point on."""
+        opts = {**variant, **ip_opts}
+        ip = interior_point(fun, jac, lb, ub, start, tol=max(tol, polish_tol), limits=limits, **opts)
+        if not ip.converged or ip.residual <= tol:
+            return ip
+        polish = newton(ip.z, {})
+        if polish.converged or out_of_budget(polish):
+            return polish
+        return interior_point(fun, jac, lb, ub, ip.z, warm_start=True, eps0=max(tol, 1e-3 * polish_tol),
+                              **common, **opts)
+
+    stages = [("newton", "start", {})] if warm_start else []
+    stages += COLD_STAGES[:1] + (COLD_STAGES[2:] if warm_start else COLD_STAGES[1:])
+    for kind, start, variant in stages:
+        solver = newton if kind == "newton" else interior_then_polish
+        begin = z0 if start == "start" else min(tried, key=lambda r: r.residual).z
+        res = solver(begin, variant)
+        if res.converged or out_of_budget(res):
+            return finish(res)
+        tried.append(res)
+    # every stage failed: a divergence verdict (the signature of infeasibility) wins, else
+    # the smallest residual
+    diverged = [r for r in tried if r.status == "diverged"]
+    best = diverged[0] if diverged else min(tried, key=lambda r: r.residual)
+    best.message = "; ".join(f"{r.method}: {r.status} ({r.message})" for r in tried)
+    return finish(best)
+
+
+#: The cold plan of ``auto``: (method, start, options) tried in turn until one solves.
+#: ``start`` is the given start or the best point reached so far. The variants differ in
+#: what tends to rescue hard nonconvex instances (measured on the interacting game):
+#: a stronger Newton-matrix regularization, a monotone line search.
+COLD_STAGES = [
+    ("interior_point", "start", {}),
+    ("newton", "start", {}),
+    ("interior_point", "start", {"regularization": 1e-4}),
+    ("newton", "start", {"memory": 1}),
+    ("interior_point", "best", {}),
+]

@@ -1,0 +1,123 @@
+"""What every MCP solver shares: the result type, the certificate measure, bound bookkeeping.
+
+A box MCP is: find ``z`` with ``lb <= z <= ub`` such that, for every component ``j``,
+``z_j = lb_j => F_j >= 0``, ``lb_j < z_j < ub_j => F_j = 0``, ``z_j = ub_j => F_j <= 0``.
+Bounds may be infinite (``-inf``/``+inf``) and two-sided.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Iterates beyond this inf-norm count as diverged (the signature of an infeasible problem).
+DIVERGENCE_BOUND = 1e10
+
+
+@dataclass
+class MCPResult:
+    """Outcome of an MCP solve.
+
+    ``status`` is one of ``"solved"``, ``"max_iterations"``, ``"time_limit"``, ``"stalled"``
+    (no progress possible: a local minimizer of the merit function or a singular system),
+    ``"diverged"`` (iterates grew without bound while the residual did not fall: the
+    signature of an MCP without solution, e.g. infeasible shared constraints; on nonconvex
+    problems a poor start can produce it too, so it is not a proof),
+    ``"nonfinite"`` (F returned NaN/inf where it had to be evaluated).
+    ``residual`` is the natural residual ``||z - clip(z - F(z), lb, ub)||_inf`` at ``z``;
+    ``solve_time`` is wall time in seconds.
+    """
+
+    z: np.ndarray
+    converged: bool
+    status: str
+    residual: float
+    iterations: int
+    solve_time: float
+    method: str
+    message: str = ""
+
+
+def natural_residual(z: np.ndarray, F: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> float:
+    """``||z - clip(z - F, lb, ub)||_inf``; zero exactly at solutions of the MCP; inf if F is not finite."""
+    if z.size == 0:
+        return 0.0
+    value = float(np.max(np.abs(z - np.clip(z - F, lb, ub))))
+    return value if np.isfinite(value) else float("inf")
+
+
+def check_bounds(lb, ub, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Broadcast bounds (``None`` = unbounded, scalars allowed) to float arrays of length ``n``.
+
+    Raises ``ValueError`` on a wrong length, NaN, ``lb = +inf``, ``ub = -inf`` or ``lb > ub``.
+    """
+    lo = _as_bound(lb, n, -np.inf)
+    hi = _as_bound(ub, n, np.inf)
+    for name, b in (("lb", lo), ("ub", hi)):
+        if b.shape != (n,):
+            raise ValueError(f"{name} must have {n} entries (one per MCP variable), got {b.size}")
+        if np.isnan(b).any():
+            raise ValueError(f"{name} contains NaN at index {int(np.flatnonzero(np.isnan(b))[0])}")
+    if np.any(lo == np.inf) or np.any(hi == -np.inf):
+        raise ValueError("lb must be < +inf and ub must be > -inf")
+    bad = np.flatnonzero(lo > hi)
+    if bad.size:
+        j = int(bad[0])
+        raise ValueError(f"lb > ub at index {j}: {lo[j]} > {hi[j]}")
+    return lo, hi
+
+
+def _as_bound(b, n: int, default: float) -> np.ndarray:
+    if b is None:
+        return np.full(n, default)
+    arr = np.asarray(b, dtype=float)
+    return np.full(n, float(arr)) if arr.ndim == 0 else arr.reshape(-1).copy()
+
+
+def check_point(z, n: int, name: str = "z0") -> np.ndarray:
+    """A finite float vector of length ``n`` (a copy), else ``ValueError``."""
+    arr = np.asarray(z, dtype=float).reshape(-1).copy() if np.ndim(z) else np.asarray([z], dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have {n} entries, got shape {np.shape(z)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(arr))[0])}")
+    return arr
+
+
+def checked_residual(fun, z: np.ndarray) -> np.ndarray:
+    """``fun(z)`` as a float vector, ``ValueError`` unless it has ``z``'s shape (NaN is allowed:
+    the solvers report it as a status)."""
+    F = np.asarray(fun(z), dtype=float)
+    if F.shape != z.shape:
+        raise ValueError(f"F(z) must have shape {z.shape}, got {F.shape}")
+    return F
+
+
+class Limits:
+    """Iteration and wall-clock budget of one solve (``time_limit`` in seconds), shared by
+    every stage of a combined method: each Newton iteration calls :meth:`tick`."""
+
+    def __init__(self, max_iter: int, time_limit: float):
+        if max_iter < 0:
+            raise ValueError(f"max_iter must be >= 0, got {max_iter}")
+        if not time_limit > 0:
+            raise ValueError(f"time_limit must be > 0 seconds, got {time_limit}")
+        self.max_iter = int(max_iter)
+        self.time_limit = float(time_limit)
+        self.start = time.perf_counter()
+        self.used = 0
+
+    def tick(self) -> None:
+        self.used += 1
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+    def exceeded(self) -> str | None:
+        """``"max_iterations"``/``"time_limit"`` when the budget is spent, else ``None``."""
+        if self.used >= self.max_iter:
+            return "max_iterations"
+        if self.elapsed() >= self.time_limit:
+            return "time_limit"
+        return None

@@ -1,0 +1,202 @@
+"""Newton systems of the MCP solvers: ``A = diag(r) J + diag(d) (+ eta I)``, sparse direct solves.
+
+Both solvers need matrices of this one form (``r`` a row scaling, ``d`` a diagonal shift) on
+the Jacobian's sparsity pattern plus the diagonal. When the Jacobian comes with the same CSC
+index arrays every call (as :class:`~gne_racing_env.games.mcp.ParametricMCP` guarantees), the
+pattern analysis is done once and each assembly is a few vectorized array operations.
+
+Two factorizations (``linear_solver``):
+
+- ``"qr"`` (default): CasADi's sparse QR, symbolically analysed once per sparsity pattern
+  (after a COLAMD fill-reducing permutation) and cached, called through fixed buffers. QR
+  needs no pivoting, so it is stable on the indefinite, nonsymmetric matrices of games.
+  Measured ~4x faster than SuperLU on a 310-variable game matrix (115 us vs 450 us).
+- ``"superlu"``: ``scipy.sparse.linalg.splu`` (ordering and factorization every call).
+
+A singular or non-finite outcome is retried with ``A + eta I`` along
+:data:`REGULARIZATION_LADDER`.
+"""
+from __future__ import annotations
+
+import hashlib
+import warnings
+from collections import OrderedDict
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+#: Relative regularizations tried in turn when a solve fails (times ``max(1, max|A|)``).
+REGULARIZATION_LADDER = (1e-10, 1e-7, 1e-4, 1e-2)
+LINEAR_SOLVERS = ("qr", "superlu")
+_QR_CACHE: OrderedDict = OrderedDict()
+_QR_CACHE_SIZE = 32
+
+
+class _CasadiQR:
+    """A CasADi sparse-QR solve for one CSC pattern, with a COLAMD symmetric permutation."""
+
+    def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray):
+        ones = sp.csc_matrix((np.ones(indices.size), indices, indptr), shape=(n, n))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            perm = spla.splu(ones + sp.identity(n, format="csc") * n, permc_spec="COLAMD").perm_c
+        # position of each original nonzero in the permuted pattern
+        tagged = sp.csc_matrix((np.arange(1, indices.size + 1, dtype=float), indices, indptr), shape=(n, n))
+        permuted = tagged[perm][:, perm].tocsc()
+        permuted.sort_indices()
+        self.nzmap = permuted.data.astype(np.int64) - 1
+        self.perm = perm
+        pattern = ca.Sparsity(n, n, permuted.indptr.tolist(), permuted.indices.tolist())
+        A = ca.MX.sym("A", pattern)
+        b = ca.MX.sym("b", n)
+        x = ca.solve(A, b, "qr")
+        # the residual's inf-norm flags numerically singular systems (QR does not fail loudly)
+        self._fn = ca.Function("newton_solve", [A, b], [x, ca.norm_inf(ca.mtimes(A, x) - b)])
+        self._a = np.zeros(indices.size)
+        self._b = np.zeros(n)
+        self._x = np.zeros(n)
+        self._r = np.zeros(1)
+        self._buf, self._eval = self._fn.buffer()
+        self._buf.set_arg(0, memoryview(self._a))
+        self._buf.set_arg(1, memoryview(self._b))
+        self._buf.set_res(0, memoryview(self._x))
+        self._buf.set_res(1, memoryview(self._r))
+
+    def __call__(self, data: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(x, ||A x - b||_inf)`` for ``A`` given by its nonzeros ``data`` (original order)."""
+        self._a[:] = data[self.nzmap]
+        self._b[:] = b[self.perm]
+        self._eval()
+        x = np.empty_like(self._x)
+        x[self.perm] = self._x
+        return x, float(self._r[0])
+
+
+def _qr_for(n: int, indptr: np.ndarray, indices: np.ndarray) -> _CasadiQR:
+    key = hashlib.blake2b(np.ascontiguousarray(indptr, dtype=np.int64).tobytes()
+                          + np.ascontiguousarray(indices, dtype=np.int64).tobytes(), digest_size=16).digest()
+    solver = _QR_CACHE.get(key)
+    if solver is None:
+        solver = _QR_CACHE[key] = _CasadiQR(n, indptr, indices)
+        if len(_QR_CACHE) > _QR_CACHE_SIZE:
+            _QR_CACHE.popitem(last=False)
+    else:
+        _QR_CACHE.move_to_end(key)
+    return solver
+
+
+class NewtonSystem:
+    """Assemble and solve ``(diag(r) J + diag(d) + eta I) x = b`` for an MCP of size ``n``."""
+
+    def __init__(self, n: int, eta: float = 0.0, linear_solver: str = "qr"):
+        if linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"unknown linear_solver {linear_solver!r}; choose one of {LINEAR_SOLVERS}")
+        self.n = n
+        self.eta = float(eta)  # always-on regularization
+        self.linear_solver = linear_solver
+        self._indptr = None
+        self._indices = None
+        self._merge = None  # index map into a pattern with an explicit diagonal, if J lacks one
+        self._qr = None
+        self.last_eta = 0.0
+
+    def _analyze(self, j_indptr: np.ndarray, j_indices: np.ndarray) -> None:
+        n = self.n
+        cols = np.repeat(np.arange(n), np.diff(j_indptr))
+        rows = j_indices
+        present = np.zeros(n, dtype=bool)
+        present[cols[rows == cols]] = True
+        if present.all():
+            self._merge = None
+            indptr, indices = j_indptr, j_indices
+        else:  # unite J's pattern with the diagonal; _merge maps J's nonzeros into it
+            missing = np.flatnonzero(~present)
+            all_rows = np.concatenate([rows, missing])
+            all_cols = np.concatenate([cols, missing])
+            order = np.lexsort((all_rows, all_cols))
+            inv = np.empty_like(order)
+            inv[order] = np.arange(order.size)
+            self._merge = inv[: rows.size]
+            indices = all_rows[order].astype(np.int32)
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(all_cols, minlength=n))]).astype(np.int32)
+            cols = np.repeat(np.arange(n), np.diff(indptr))
+        self._a_indptr, self._a_indices = indptr, indices
+        diag_pos = np.flatnonzero(indices == cols)
+        self._diag = diag_pos[np.argsort(indices[diag_pos])]
+        self._indptr, self._indices = j_indptr, j_indices
+        self._qr = _qr_for(n, indptr, indices) if self.linear_solver == "qr" else None
+
+    def assemble(self, jac, z: np.ndarray, row_scale: np.ndarray | None = None,
+                 diag: np.ndarray | None = None) -> np.ndarray:
+        """Nonzeros of ``diag(row_scale) J(z) + diag(diag) + eta I`` on :meth:`matrix`'s pattern.
+
+        ``jac(z)`` returns the Jacobian (sparse or dense); a ``jac`` with ``values(z)`` and
+        fixed ``indptr``/``indices`` attributes (a CSC pattern) is called for the nonzeros only.
+        """
+        values = getattr(jac, "values", None)
+        if values is not None:
+            if jac.indices is not self._indices:
+                self._analyze(jac.indptr, jac.indices)
+            jdata = values(z)
+        else:
+            J = jac(z)
+            if not (sp.issparse(J) and J.format == "csc" and J.has_canonical_format):
+                J = sp.csc_matrix(J, dtype=float)
+                J.sum_duplicates()
+            if J.shape != (self.n, self.n):
+                raise ValueError(f"the Jacobian must be ({self.n}, {self.n}), got {J.shape}")
+            if not (self._indices is not None and np.array_equal(J.indptr, self._indptr)
+                    and np.array_equal(J.indices, self._indices)):
+                self._analyze(J.indptr, J.indices)
+            jdata = J.data
+        if self._merge is None:
+            data = np.array(jdata, dtype=float)
+        else:
+            data = np.zeros(self._a_indices.size)
+            data[self._merge] = jdata
+        if row_scale is not None:
+            data *= row_scale[self._a_indices]
+        if diag is not None:
+            data[self._diag] += diag
+        if self.eta:
+            data[self._diag] += self.eta
+        return data
+
+    def matrix(self, data: np.ndarray) -> sp.csc_matrix:
+        """The CSC matrix with nonzeros ``data`` (from :meth:`assemble`)."""
+        return sp.csc_matrix((data, self._a_indices, self._a_indptr), shape=(self.n, self.n))
+
+    def _factor_solve(self, data: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        if self._qr is not None:
+            with np.errstate(all="ignore"):
+                x, res = self._qr(data, b)
+            if not res <= 1e-6 * (1.0 + np.max(np.abs(b), initial=0.0)):
+                return None
+        else:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # SuperLU warns on exactly singular matrices
+                    x = spla.splu(self.matrix(data)).solve(b)
+            except (RuntimeError, ValueError):
+                return None
+        return x if np.all(np.isfinite(x)) else None
+
+    def solve(self, data: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """Solve ``A x = b`` (``A``'s nonzeros from :meth:`assemble`); on a singular or
+        non-finite outcome retry with ``A + eta I`` along :data:`REGULARIZATION_LADDER`.
+        ``None`` if every attempt fails; ``last_eta`` records the extra regularization used."""
+        x = self._factor_solve(data, b)
+        self.last_eta = 0.0
+        if x is not None:
+            return x
+        scale = max(1.0, float(np.max(np.abs(data), initial=0.0)))
+        for rel in REGULARIZATION_LADDER:
+            shifted = data.copy()
+            shifted[self._diag] += rel * scale
+            x = self._factor_solve(shifted, b)
+            if x is not None:
+                self.last_eta = rel * scale
+                return x
+        return None

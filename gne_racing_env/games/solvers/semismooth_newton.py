@@ -1,0 +1,189 @@
+"""Semismooth Newton method on the Fischer–Burmeister reformulation of a box MCP.
+
+With ``phi(a, b) = a + b - sqrt(a^2 + b^2)`` (``phi = 0  <=>  a >= 0, b >= 0, a b = 0``) the
+MCP is the square nonsmooth system ``Phi(z) = 0`` with, per component,
+
+- free (``lb = -inf, ub = inf``):  ``Phi = F``;
+- lower bound only:                ``Phi = phi(z - lb, F)``;
+- upper bound only:                ``Phi = -phi(ub - z, -F)``;
+- both bounds (Billups 1995):      ``Phi = phi(z - lb, -phi(ub - z, -F))``.
+
+Every row of an element of the generalized Jacobian is ``da_j e_j + db_j J_j``, so the Newton
+matrix is ``diag(db) J + diag(da)`` on ``J``'s pattern. Globalization: the Newton direction is
+used when it passes the descent test ``grad' d <= -rho ||d||^p`` (``rho = 1e-10, p = 2.1``),
+else a Levenberg–Marquardt direction, else steepest descent; a nonmonotone Armijo line
+search on the merit ``psi = 0.5 ||Phi||^2`` (reference: the largest of the last
+``memory`` merits, after Grippo, Lampariello and Lucidi). Fast near a solution: the polishing
+stage after the interior point and the warm-started solver in receding-horizon use.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .base import DIVERGENCE_BOUND, Limits, MCPResult, check_bounds, check_point, checked_residual, natural_residual
+from .linalg import NewtonSystem
+
+_KINK = 1.0 - 1.0 / np.sqrt(2.0)  # generalized derivative of phi at (0, 0), both arguments
+
+
+def _phi(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``phi(a, b)`` and its partial derivatives (an element of the generalized gradient)."""
+    r = np.hypot(a, b)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pa = np.where(r > 0, 1.0 - a / r, _KINK)
+        pb = np.where(r > 0, 1.0 - b / r, _KINK)
+    return a + b - r, pa, pb
+
+
+class FischerBurmeister:
+    """``Phi(z)`` and the diagonals ``da, db`` of its generalized Jacobian ``diag(db) J + diag(da)``."""
+
+    def __init__(self, lb: np.ndarray, ub: np.ndarray):
+        fl, fu = np.isfinite(lb), np.isfinite(ub)
+        self.free = np.flatnonzero(~fl & ~fu)
+        self.lower = np.flatnonzero(fl & ~fu)
+        self.upper = np.flatnonzero(~fl & fu)
+        self.box = np.flatnonzero(fl & fu)
+        self.lb, self.ub = lb, ub
+
+    def __call__(self, z: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = z.size
+        Phi = np.empty(n)
+        da = np.zeros(n)
+        db = np.ones(n)
+        i = self.free
+        Phi[i] = F[i]
+        i = self.lower
+        Phi[i], da[i], db[i] = _phi(z[i] - self.lb[i], F[i])
+        i = self.upper
+        v, pa, pb = _phi(self.ub[i] - z[i], -F[i])
+        Phi[i], da[i], db[i] = -v, pa, pb
+        i = self.box
+        c, ca_, cb = _phi(self.ub[i] - z[i], -F[i])
+        v, pa, pb = _phi(z[i] - self.lb[i], -c)
+        Phi[i], da[i], db[i] = v, pa + pb * ca_, pb * cb
+        return Phi, da, db
+
+
+def semismooth_newton(
+    fun: Callable[[np.ndarray], np.ndarray],
+    jac: Callable[[np.ndarray], sp.spmatrix],
+    lb: np.ndarray,
+    ub: np.ndarray,
+    z0: np.ndarray,
+    *,
+    tol: float = 1e-8,
+    max_iter: int = 100,
+    time_limit: float = np.inf,
+    memory: int = 5,
+    armijo: float = 1e-4,
+    rho: float = 1e-10,
+    power: float = 2.1,
+    min_step: float = 1e-10,
+    regularization: float = 0.0,
+    linear_solver: str = "qr",
+    patience: int = 30,
+    verbose: bool = False,
+    limits: Limits | None = None,
+) -> MCPResult:
+    """Solve the box MCP ``lb <= z <= ub ⟂ F(z)`` by semismooth Newton on Fischer–Burmeister.
+
+    ``fun(z)`` returns ``F(z)``, ``jac(z)`` its sparse Jacobian. ``memory``: length of the
+    nonmonotone merit history (1 = monotone Armijo); ``armijo``: sufficient-decrease
+    constant; ``rho, power``: the descent test; ``min_step``: smallest line-search step;
+    ``regularization``: always-on ``eta`` of the Newton matrix; ``linear_solver``: ``"qr"``
+    or ``"superlu"``; ``patience``: iterations without a 10% improvement of the best natural
+    residual before giving up (``"stalled"``); ``verbose``: print one line per iteration.
+    A solved ``z`` lies within its bounds exactly.
+    """
+    if limits is None:  # called directly, not through solve_mcp
+        z0 = check_point(z0, np.size(z0))
+        lb, ub = check_bounds(lb, ub, z0.size)
+        limits = Limits(max_iter, time_limit)
+    n = z0.size
+    fb = FischerBurmeister(lb, ub)
+    system = NewtonSystem(n, regularization, linear_solver)
+    z = z0.copy()
+    it = 0
+
+    def result(status: str, z: np.ndarray, F: np.ndarray | None, message: str = "") -> MCPResult:
+        res = natural_residual(z, F, lb, ub) if F is not None else float("inf")
+        return MCPResult(z=z.copy(), converged=status == "solved", status=status, residual=res,
+                         iterations=it, solve_time=limits.elapsed(), method="semismooth_newton", message=message)
+
+    F = checked_residual(fun, z)
+    if not np.all(np.isfinite(F)):
+        return result("nonfinite", z, None, "F is not finite at the start point")
+    Phi, da, db = fb(z, F)
+    psi = 0.5 * float(Phi @ Phi)
+    history = [psi]
+    best, since_best = np.inf, 0
+    while True:
+        nat = natural_residual(z, F, lb, ub)
+        if nat <= tol:
+            # solved if z, put exactly into its bounds, still is (else iterate on)
+            zc = np.clip(z, lb, ub)
+            if np.array_equal(zc, z):
+                return result("solved", z, F)
+            Fc = fun(zc)
+            if natural_residual(zc, Fc, lb, ub) <= tol:
+                return result("solved", zc, Fc)
+        stop = limits.exceeded()
+        if stop:
+            return result(stop, z, F, f"natural residual {nat:.3g} > tol {tol:.3g}")
+        if nat < 0.9 * best:
+            best, since_best = nat, 0
+        elif since_best >= patience:
+            return result("stalled", z, F, f"natural residual not below {best:.3g} for {patience} iterations")
+        since_best += 1
+        data = system.assemble(jac, z, row_scale=db, diag=da)
+        H = system.matrix(data)
+        grad = H.T @ Phi
+        if not np.any(grad):
+            return result("stalled", z, F, "zero merit gradient: a stationary point of 0.5||Phi||^2, not a solution")
+        d, kind = system.solve(data, -Phi), "newton"
+        if d is None or grad @ d > -rho * np.linalg.norm(d) ** power:
+            d, kind = _levenberg_marquardt(H, Phi, grad, psi), "levenberg-marquardt"
+            if d is None or grad @ d > -rho * np.linalg.norm(d) ** power:
+                d, kind = -grad, "steepest descent"
+        slope = float(grad @ d)
+        reference = max(history)
+        t = 1.0
+        while True:
+            z_t = z + t * d
+            F_t = fun(z_t)
+            if np.all(np.isfinite(F_t)):
+                Phi_t, da_t, db_t = fb(z_t, F_t)
+                psi_t = 0.5 * float(Phi_t @ Phi_t)
+                if psi_t <= reference + armijo * t * slope:
+                    break
+            t *= 0.5
+            if t < min_step:
+                return result("stalled", z, F, f"line search failed (step < {min_step:g}); merit {psi:.3g}")
+        it += 1
+        limits.tick()
+        if verbose:
+            print(f"fb {it:4d}  merit {psi:8.2e}  nat {nat:8.2e}  step {t:6.4f}  direction {kind}")
+        z, F, Phi, da, db, psi = z_t, F_t, Phi_t, da_t, db_t, psi_t
+        history.append(psi)
+        if len(history) > memory:
+            history.pop(0)
+        if np.max(np.abs(z)) > DIVERGENCE_BOUND:
+            return result("diverged", z, F, f"iterates diverged (|z| > {DIVERGENCE_BOUND:.0e}): "
+                                              "the MCP likely has no solution")
+
+
+def _levenberg_marquardt(H: sp.csc_matrix, Phi: np.ndarray, grad: np.ndarray, psi: float) -> np.ndarray | None:
+    """``-(H'H + mu I)^{-1} H' Phi`` with ``mu = min(1, sqrt(2 psi))``: a descent direction
+    for the merit that stays defined when ``H`` is singular."""
+    mu = max(min(1.0, np.sqrt(2.0 * psi)), 1e-12)
+    N = (H.T @ H + mu * sp.identity(H.shape[0], format="csc")).tocsc()
+    try:
+        d = spla.splu(N).solve(-grad)
+    except RuntimeError:
+        return None
+    return d if np.all(np.isfinite(d)) else None

@@ -1,0 +1,147 @@
+"""ParametricMCP: evaluation, derivatives, parameters without rebuilding, input checks."""
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from gne_racing_env.games.mcp import ParametricMCP, compiler_available
+from gne_racing_env.games.solvers.problems import path_lcp
+
+
+def _facchinei_expressions():
+    z = ca.SX.sym("z", 3)
+    th = ca.SX.sym("th", 2)
+    F = ca.vertcat(2 * (z[0] - 1) + th[0] * z[2], 2 * (z[1] - 0.5) + th[1] * z[2], 1 - z[0] - z[1])
+    return F, z, th
+
+
+def facchinei(name="facchinei", jit=None):
+    """Paper, Example 1: min (x-1)^2, min (y-1/2)^2, shared x + y <= 1, factors theta = (a1, a2).
+    z = [x, y, sigma]; closed form x = 1 - a/2, y = a/2, sigma = 1/(a1 + a2), a = a1/(a1+a2)."""
+    return ParametricMCP(*_facchinei_expressions(), lb=[-np.inf, -np.inf, 0.0], ub=np.inf, name=name, jit=jit)
+
+
+def test_residual_and_jacobians_match_closed_forms():
+    mcp = facchinei()
+    z, th = np.array([0.3, -0.2, 1.5]), np.array([2.0, 0.5])
+    np.testing.assert_allclose(mcp.residual(z, th), [2 * (0.3 - 1) + 3.0, 2 * (-0.7) + 0.75, 0.9])
+    np.testing.assert_allclose(mcp.jacobian(z, th).toarray(), [[2, 0, 2.0], [0, 2, 0.5], [-1, -1, 0]])
+    np.testing.assert_allclose(mcp.parameter_jacobian(z, th).toarray(), [[1.5, 0], [0, 1.5], [0, 0]])
+    assert mcp.n == 3 and mcp.n_theta == 2
+
+
+def test_jacobian_pattern_is_fixed_and_contains_the_diagonal():
+    mcp = facchinei()
+    J1 = mcp.jacobian([0, 0, 0], [1, 1])
+    J2 = mcp.jacobian([5, -3, 2], [0.1, 7])
+    assert isinstance(J1, sp.csc_matrix)
+    np.testing.assert_array_equal(J1.indptr, J2.indptr)
+    np.testing.assert_array_equal(J1.indices, J2.indices)
+    diag_present = [i in J1.indices[J1.indptr[i]:J1.indptr[i + 1]] for i in range(3)]
+    assert all(diag_present)  # structural zero at (2, 2) kept
+
+
+def test_jacobians_match_finite_differences_on_a_nonlinear_mcp():
+    z = ca.SX.sym("z", 4)
+    th = ca.SX.sym("th", 2)
+    F = ca.vertcat(ca.sin(z[0]) * z[1] + th[0], z[1] ** 3 - th[1] * z[2], ca.exp(z[2]) - z[3], z[0] * z[3] * th[0])
+    mcp = ParametricMCP(F, z, th)
+    z0, t0, h = np.array([0.3, -1.2, 0.4, 2.0]), np.array([0.7, -1.1]), 1e-6
+    Jfd = np.column_stack([(mcp.residual(z0 + h * e, t0) - mcp.residual(z0 - h * e, t0)) / (2 * h) for e in np.eye(4)])
+    Pfd = np.column_stack([(mcp.residual(z0, t0 + h * e) - mcp.residual(z0, t0 - h * e)) / (2 * h) for e in np.eye(2)])
+    np.testing.assert_allclose(mcp.jacobian(z0, t0).toarray(), Jfd, atol=1e-7)
+    np.testing.assert_allclose(mcp.parameter_jacobian(z0, t0).toarray(), Pfd, atol=1e-7)
+
+
+def test_natural_residual_closed_form():
+    mcp = facchinei()
+    z, th = np.array([0.5, 0.5, 0.0]), np.array([1.0, 1.0])
+    # F = (-1, 0, 0): x free -> |F_x| = 1; sigma = 0 with F_sigma = 0 -> 0
+    assert mcp.natural_residual(z, th) == pytest.approx(1.0)
+    z_star = np.array([0.75, 0.25, 0.5])
+    assert mcp.natural_residual(z_star, th) == pytest.approx(0.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("a1,a2", [(1, 1), (1, 3), (5, 0.2), (0.1, 0.1)])
+def test_solutions_follow_the_factors_without_rebuilding(a1, a2):
+    mcp = facchinei()
+    functions = (mcp._F.fn, mcp._J.fn)
+    res = mcp.solve([a1, a2])
+    a = a1 / (a1 + a2)
+    assert res.converged and res.status == "solved" and res.residual <= 1e-8
+    np.testing.assert_allclose(res.z, [1 - a / 2, a / 2, 1 / (a1 + a2)], atol=1e-8)
+    assert (mcp._F.fn, mcp._J.fn) == functions
+
+
+def test_linear_reproduces_paths_lcp():
+    M, q, z_star = path_lcp()
+    res = ParametricMCP.linear(M, q, lb=0).solve(tol=1e-10)
+    assert res.converged
+    np.testing.assert_allclose(res.z, z_star, atol=1e-8)
+
+
+def test_from_functions_with_dense_jacobian_and_two_sided_bounds():
+    # F(z) = z^3 - c on [-1, 1]: z = clip(cbrt(c), -1, 1)
+    c = np.array([8.0, -0.125, 0.5, -27.0])
+    mcp = ParametricMCP.from_functions(lambda z: z ** 3 - c, lambda z: np.diag(3 * z ** 2), lb=-1.0, ub=1.0, n=4)
+    res = mcp.solve(z0=np.full(4, 0.3))
+    assert res.converged
+    np.testing.assert_allclose(res.z, np.clip(np.cbrt(c), -1, 1), atol=1e-8)
+
+
+def test_warm_start_from_the_solution_takes_at_most_one_iteration():
+    mcp = facchinei()
+    sol = mcp.solve([1.0, 2.0])
+    again = mcp.solve([1.0, 2.0], sol.z, warm_start=True)
+    assert again.converged and again.iterations <= 1
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(theta=[1.0]), "theta must have 2"),
+        (dict(theta=[1.0, np.nan]), "NaN or inf"),
+        (dict(theta=None), "theta is required"),
+        (dict(theta=[1, 1], z0=[0, 0]), "z0 must have 3"),
+        (dict(theta=[1, 1], z0=[0, np.inf, 0]), "NaN or inf"),
+        (dict(theta=[1, 1], method="simplex"), "unknown method"),
+        (dict(theta=[1, 1], warm_start=True), "needs z0"),
+        (dict(theta=[1, 1], tol=0.0), "tol must be > 0"),
+        (dict(theta=[1, 1], time_limit=-1.0), "time_limit"),
+    ],
+)
+def test_bad_solve_input_raises_value_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        facchinei().solve(**kwargs)
+
+
+def test_bad_construction_raises_value_error():
+    z = ca.SX.sym("z", 2)
+    with pytest.raises(ValueError, match="lb > ub"):
+        ParametricMCP(z, z, lb=[0, 2], ub=[1, 1])
+    with pytest.raises(ValueError, match="as many entries as z"):
+        ParametricMCP(ca.vertcat(z, z), z)
+    with pytest.raises(ValueError, match="purely symbolic"):
+        ParametricMCP(z, 2 * z)
+    with pytest.raises(ValueError, match="lb must have 2"):
+        ParametricMCP(z, z, lb=[0, 0, 0])
+    with pytest.raises(ValueError, match="NaN"):
+        ParametricMCP(z, z, ub=[np.nan, 1])
+    with pytest.raises(ValueError, match="M must be"):
+        ParametricMCP.linear(np.eye(3), np.ones(2))
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_jit_compiled_functions_agree_and_are_cached(tmp_path, monkeypatch):
+    import gne_racing_env.games.mcp as mcp_module
+
+    monkeypatch.setattr(mcp_module, "CACHE_DIR", tmp_path)
+    plain = facchinei("fac_plain")
+    compiled = facchinei("fac_jit", jit=True)
+    assert compiled.compiled and len(list(tmp_path.glob("fac_jit_*.so"))) == 1
+    z, th = np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5])
+    np.testing.assert_allclose(compiled.residual(z, th), plain.residual(z, th), rtol=1e-14)
+    np.testing.assert_allclose(compiled.jacobian(z, th).toarray(), plain.jacobian(z, th).toarray(), rtol=1e-14)
+    facchinei("fac_jit", jit=True)
+    assert len(list(tmp_path.glob("fac_jit_*.so"))) == 1  # reused, not recompiled
+

@@ -1,0 +1,149 @@
+"""Our MCP solvers on problems with known answers, certificates, and the interacting game."""
+import time
+
+import numpy as np
+import pytest
+import scipy.optimize as so
+
+from gne_racing_env.games.mcp import ParametricMCP
+from gne_racing_env.games.solvers import MCPResult, interior_point, natural_residual, semismooth_newton, solve_mcp
+from gne_racing_env.games.solvers.problems import infeasible_mcp, interacting_game, path_lcp, random_monotone_lcp
+
+METHODS = ["auto", "interior_point", "semismooth_newton"]
+
+
+@pytest.fixture(scope="module")
+def game():
+    return interacting_game(horizon=10)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_paths_lcp(method):
+    M, q, z_star = path_lcp()
+    res = ParametricMCP.linear(M, q, lb=0).solve(method=method, tol=1e-10)
+    assert isinstance(res, MCPResult) and res.converged and res.status == "solved"
+    np.testing.assert_allclose(res.z, z_star, atol=1e-8)
+    assert res.residual <= 1e-10 and res.iterations > 0 and res.solve_time > 0
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_random_monotone_lcps_satisfy_complementarity(method):
+    rng = np.random.default_rng(3)
+    for k in range(20):
+        n = int(rng.integers(5, 30))
+        M, q = random_monotone_lcp(rng, n, rank=n if k % 2 else n // 2)  # every other one singular
+        res = ParametricMCP.linear(M, q, lb=0).solve(method=method, tol=1e-9)
+        assert res.converged, (k, res.status, res.message)
+        z, w = res.z, M @ res.z + q
+        assert z.min() >= 0 and w.min() >= -1e-9 and np.max(np.minimum(z, np.abs(w))) <= 1e-9
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_box_lcp_matches_a_bound_constrained_qp(method):
+    """Symmetric positive definite M: the box LCP is the KKT system of min 0.5 z'Mz + q'z on the box."""
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        n = 12
+        B = rng.standard_normal((n, n))
+        M = B @ B.T + 0.5 * np.eye(n)
+        q = 3 * rng.standard_normal(n)
+        lb = np.where(rng.random(n) < 0.7, -rng.random(n), -np.inf)
+        ub = np.where(rng.random(n) < 0.7, rng.random(n), np.inf)
+        res = ParametricMCP.linear(M, q, lb=lb, ub=ub).solve(method=method, tol=1e-10)
+        ref = so.minimize(lambda z: 0.5 * z @ M @ z + q @ z, np.clip(np.zeros(n), lb, ub), jac=lambda z: M @ z + q,
+                          bounds=list(zip(lb, ub)), method="L-BFGS-B", options=dict(gtol=1e-12, ftol=1e-15))
+        assert res.converged
+        assert np.all(res.z >= lb) and np.all(res.z <= ub)
+        np.testing.assert_allclose(res.z, ref.x, atol=1e-5)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_degenerate_solution_is_reached(method):
+    """F(z) = (z1^2, z2 - 1) on z1 >= 0, z2 in [1, 3]: at z* = (0, 1) both z1 and F1 vanish
+    (no strict complementarity, singular Jacobian) and z2 sits on its bound with F2 = 0."""
+    mcp = ParametricMCP.from_functions(lambda z: np.array([z[0] ** 2, z[1] - 1]),
+                                       lambda z: np.diag([2 * z[0], 1.0]), lb=[0, 1], ub=[np.inf, 3])
+    res = mcp.solve(z0=[2.0, 2.5], method=method, tol=1e-8)
+    assert res.converged and res.residual <= 1e-8
+    np.testing.assert_allclose(res.z, [0, 1], atol=1e-4)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_infeasible_problem_fails_honestly_and_quickly(method):
+    start = time.perf_counter()
+    res = infeasible_mcp().solve(method=method, time_limit=5.0)
+    assert not res.converged and res.status in ("diverged", "stalled", "max_iterations")
+    assert res.residual > 1e-3 and time.perf_counter() - start < 5.0
+
+
+def test_infeasible_problem_is_diagnosed_by_the_interior_point():
+    res = infeasible_mcp().solve(method="auto")
+    assert res.status == "diverged" and "likely has no solution" in res.message
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_nonfinite_residual_returns_a_status(method):
+    F = lambda z: np.where(z > 0.5, np.nan, z - 1.0)  # noqa: E731  NaN on the way to the root z = 1
+    res = solve_mcp(F, lambda z: np.eye(1), -np.inf, np.inf, np.zeros(1), method=method)
+    assert not res.converged and res.status in ("nonfinite", "stalled")
+    res0 = solve_mcp(lambda z: np.full(1, np.inf), lambda z: np.eye(1), 0, 1, np.zeros(1), method=method)
+    assert not res0.converged and res0.status == "nonfinite"
+
+
+def test_limits_give_their_status(game):
+    theta = game.sample_theta(np.random.default_rng(0), "head_on")
+    z0 = game.rollout_guess(theta)
+    assert game.mcp.solve(theta, z0, max_iter=2).status == "max_iterations"
+    res = game.mcp.solve(theta, z0, time_limit=1e-4)
+    assert res.status == "time_limit" and res.solve_time < 0.1
+
+
+def test_raw_solvers_check_their_input():
+    with pytest.raises(ValueError, match="lb > ub"):
+        interior_point(lambda z: z, lambda z: np.eye(2), [1, 1], [0, 0], np.zeros(2))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        semismooth_newton(lambda z: z, lambda z: np.eye(2), None, None, [np.nan, 0])
+    with pytest.raises(ValueError, match="unknown options"):
+        solve_mcp(lambda z: z, lambda z: np.eye(2), None, None, np.zeros(2), tau=0.9)
+    with pytest.raises(ValueError, match="Jacobian must be"):
+        solve_mcp(lambda z: z, lambda z: np.eye(3), None, None, np.ones(2))
+    with pytest.raises(ValueError, match="F\\(z\\) must have shape"):
+        solve_mcp(lambda z: z[:1], lambda z: np.eye(2), None, None, np.ones(2))
+
+
+def _check_game_solution(game, theta, res, tol):
+    """KKT certificate of the interacting game: residual, bounds, and collision avoidance."""
+    assert res.converged, (res.status, res.message)
+    assert res.residual <= tol
+    assert natural_residual(res.z, game.mcp.residual(res.z, theta), game.mcp.lb, game.mcp.ub) <= tol
+    N = game.horizon
+    p = [res.z[i * game.n_x + 2 * N:(i + 1) * game.n_x].reshape(N, 4)[:, :2] for i in range(2)]
+    distance = np.linalg.norm(p[0] - p[1], axis=1)
+    assert distance.min() >= game.d_safe - 1e-6
+    sigma = res.z[-N:]
+    assert sigma.min() >= 0
+    return int(np.sum(sigma > 1e-6))
+
+
+@pytest.mark.parametrize("scenario", ["head_on", "lane_change"])
+def test_interacting_game_random_instances_are_solved_cold(game, scenario):
+    """Random instances with unequal factors, cold (coasting rollout, zero multipliers)."""
+    rng = np.random.default_rng(11)
+    active = 0
+    for _ in range(40):
+        theta = game.sample_theta(rng, scenario)
+        res = game.mcp.solve(theta, game.rollout_guess(theta), tol=1e-8)
+        active += _check_game_solution(game, theta, res, 1e-8) > 0
+    assert active >= 20  # the coupling is really active
+
+
+def test_interacting_game_warm_start_from_a_nearby_solution(game):
+    rng = np.random.default_rng(12)
+    for _ in range(10):
+        theta = game.sample_theta(rng, "head_on")
+        sol = game.mcp.solve(theta, game.rollout_guess(theta))
+        nearby = theta.copy()
+        nearby[:8] += 1e-3 * rng.standard_normal(8)  # slightly different initial states
+        warm = game.mcp.solve(nearby, sol.z, warm_start=True)
+        _check_game_solution(game, nearby, warm, 1e-8)
+        assert warm.iterations <= 5
