@@ -1,4 +1,5 @@
 """Subcommands of ``gne-race``; each module registers itself with ``gne_racing_env.cli.command``."""
-from . import examples  # noqa: F401  (gne-race examples, demo)
+from . import race  # noqa: F401  (gne-race demo, race)
+from . import montecarlo  # noqa: F401  (gne-race montecarlo)
 from . import sweep  # noqa: F401  (gne-race sweep)
-from . import evaluate  # noqa: F401  (gne-race evaluate)
+from . import examples  # noqa: F401  (gne-race examples)

@@ -1,7 +1,4 @@
 """``gne-race examples``: the paper's analytic examples, computed vs closed form, as a table.
-
-Also registers ``gne-race demo``, which prints the same table (a stand-in until the racing
-demo exists).
 """
 from __future__ import annotations
 
@@ -54,4 +51,3 @@ def _run(args: argparse.Namespace) -> int:
 
 command("examples", "the paper's analytic examples: computed vs closed-form equilibria and selections",
         _add_arguments)(_run)
-command("demo", "print the paper's examples table (stand-in for the racing demo)", _add_arguments)(_run)

@@ -1,0 +1,163 @@
+"""What every MPC racing agent shares: the act loop, start checks, fallbacks and solve statistics.
+
+An agent sees every car's 6-state ``[v, e_psi, s, e_y, X, Y]`` (a dict keyed ``car_0``,
+``car_1``, ...), plans over a horizon, and returns its own first input ``[a, delta]``
+(m/s^2, rad). Subclasses implement :meth:`MPCAgent._plan`; this class does the rest:
+
+1. Start checks. ``"off_track"``: the agent's own centre is off the track (``|e_y| >
+   half_width``); ``"contact"``: two cars' centres are closer than ``d_safe``, so the
+   collision rows are violated already. Neither is a solver failure: the agent does not
+   plan, records the status and returns the safe action. A car between the lane bound of
+   the prediction model (``half_width - width/2``) and the track edge, or an opponent off
+   the track, is planned from its state projected onto that bound (``e_y`` clipped): the
+   model keeps the body inside, the simulator may let it brush past by millimetres.
+2. Plan; on a solver failure (counted in ``stats.failures``) fall back to the last good plan
+   shifted by the steps since it was made, and when that is used up to the safe action.
+
+Safe action: hold the lane (curvature feed-forward, heading-error correction) and brake
+at ``a_min`` — or, with another car within ``d_safe`` behind and none ahead, keep the speed
+(``a = 0``) so that the cars separate.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections import Counter
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+
+from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.horizon import CarHorizon
+from gne_racing_env.racing.track import Track, make_track
+
+
+#: How far inside the lane bound (m) a state beyond it is projected.
+PROJECTION_MARGIN = 1e-3
+
+
+@dataclass
+class SolveStats:
+    """Counters of one agent.
+
+    ``solves``: planning problems attempted; ``failures``: of those, not solved (a fallback
+    action was used); ``solve_times``: wall seconds of every attempted plan (fallback
+    retries included); ``statuses``: how often each step status occurred (``"solved"``,
+    ``"fallback_shifted"``, ``"fallback_brake"``, ``"contact"``, ``"off_track"``);
+    ``last_status``: the latest one.
+    """
+
+    solves: int = 0
+    failures: int = 0
+    solve_times: list[float] = field(default_factory=list)
+    statuses: Counter = field(default_factory=Counter)
+    last_status: str = "none"
+
+    def record(self, status: str) -> None:
+        self.statuses[status] += 1
+        self.last_status = status
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planner's answer: own ``inputs (N, 2)``, predicted positions ``(N+1, 2)`` per car, status."""
+
+    converged: bool
+    status: str
+    inputs: np.ndarray
+    positions: dict[str, np.ndarray]
+    solve_time: float
+
+
+def as_track(track: Track | str) -> Track:
+    """A :class:`Track` given as one or by built-in name."""
+    return make_track(track) if isinstance(track, str) else track
+
+
+class MPCAgent(ABC):
+    """Base of the receding-horizon agents (see the module docstring).
+
+    Attributes:
+        agent_id: own car (``car_i``); game: the :class:`RacingGame` that fixes the model
+        (cars, horizon, bounds); stats: :class:`SolveStats`; last_plan: ``{car: (N+1, 2)}``
+        predicted positions of every car from the latest successful plan (for
+        ``env.set_plan``), ``{}`` before the first.
+    """
+
+    def __init__(self, agent_id: str, game: RacingGame):
+        if agent_id not in game.players:
+            raise KeyError(f"agent_id {agent_id!r} is not a car of this game: {list(game.players)}")
+        self.agent_id, self.game = agent_id, game
+        self.car: CarHorizon = game.cars[agent_id]
+        self.stats = SolveStats()
+        self.last_plan: dict[str, np.ndarray] = {}
+        self._good: Plan | None = None
+        self._age = 0
+
+    def reset(self) -> None:
+        """Forget the previous plan (a new race); statistics are kept."""
+        self.last_plan, self._good, self._age = {}, None, 0
+        self._forget()
+
+    def act(self, states) -> np.ndarray:
+        """Own input ``[a, delta]`` for the cars' current 6-states ``{car: state}``.
+
+        Raises ``KeyError``/``ValueError`` for missing cars or malformed states.
+        """
+        x = self.game.unwrap(states)
+        start = self.start_status(x)
+        if start != "ok":
+            self.stats.record(start)
+            self._good = None
+            return self.safe_action(x)
+        x = self.project(x)
+        self.stats.solves += 1
+        plan = self._plan(x)
+        self.stats.solve_times.append(plan.solve_time)
+        if plan.converged:
+            self._good, self._age = plan, 0
+            self.last_plan = {car: p.copy() for car, p in plan.positions.items()}
+            self.stats.record("solved")
+            return np.clip(plan.inputs[0], self.car.params.input_low, self.car.params.input_high)
+        self.stats.failures += 1
+        self._age += 1
+        if self._good is not None and self._age < self.game.horizon:
+            self.stats.record("fallback_shifted")
+            return self._good.inputs[self._age].copy()
+        self.stats.record("fallback_brake")
+        return self.safe_action(self.game.unwrap(states))
+
+    # ------------------------------------------------------------------ checks and safety
+    def start_status(self, x: dict[str, np.ndarray]) -> str:
+        """``"off_track"``, ``"contact"`` or ``"ok"`` for unwrapped states ``x`` (see module docstring)."""
+        if abs(x[self.agent_id][3]) > self.game.track.half_width:
+            return "off_track"
+        for a, b in combinations(self.game.players, 2):
+            if np.hypot(*(x[a][4:6] - x[b][4:6])) < self.game.d_safe:
+                return "contact"
+        return "ok"
+
+    def project(self, x: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """States with ``e_y`` clipped into each car's lane bound (``PROJECTION_MARGIN`` inside)."""
+        out = {}
+        for car, state in x.items():
+            bound = self.game.cars[car].e_y_max - PROJECTION_MARGIN
+            out[car] = state.copy()
+            out[car][3] = np.clip(state[3], -bound, bound)
+        return out
+
+    def safe_action(self, x: dict[str, np.ndarray]) -> np.ndarray:
+        """Hold the lane and brake; keep the speed when the only close car is behind."""
+        own = x[self.agent_id]
+        close = [x[c][2] - own[2] for c in self.game.players
+                 if c != self.agent_id and np.hypot(*(x[c][4:6] - own[4:6])) < self.game.d_safe]
+        a = 0.0 if close and all(ds < 0 for ds in close) else self.car.params.a_min
+        return self.car.lane_keeping(own, a)
+
+    # ------------------------------------------------------------------ subclass hooks
+    @abstractmethod
+    def _plan(self, x: dict[str, np.ndarray]) -> Plan:
+        """Solve the agent's planning problem from unwrapped states ``x``."""
+
+    def _forget(self) -> None:
+        """Drop planner warm starts (called by :meth:`reset`)."""

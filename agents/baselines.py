@@ -1,0 +1,175 @@
+"""Baseline racing agents: normalized GNE, opponent-blind MPC, iterated best response.
+
+- :class:`NormalizedAgent`: the GNE-MPC agent with ``alpha = 1`` (Rosen's normalized
+  equilibrium, what racing games usually compute).
+- :class:`BlindMPCAgent`: an MPC that ignores the opponents' decisions: every opponent is
+  predicted at constant speed in its lane (``e_y``, ``v`` held, ``e_psi = 0``), and the
+  collision rows against those predictions are the agent's own constraints. One NLP.
+- :class:`IBRAgent`: iterated best response (Wang et al. 2021, Spica et al. 2020): starting
+  from the constant-speed predictions, every car in turn replaces its plan by its best
+  response to the others' current plans, until no plan moves by more than ``tol`` metres
+  or ``max_iterations`` rounds; the agent applies its own last best response.
+
+A best response is :class:`BestResponseMPC`: the player's problem of the racing game with
+the other cars' predicted positions as parameters (its cost without the constant rival
+term), solved by IPOPT, warm-started from the agent's shifted previous plan.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.track import Track
+from gne_racing_env.racing.vehicle import VehicleParams
+
+from .base import MPCAgent, Plan, as_track
+from .gne_mpc import GNEMPCAgent
+
+
+class BestResponseMPC:
+    """Car ``car``'s best response to fixed trajectories of the other cars of ``game``.
+
+    ``min -s_N + beta/2 sum ||u_k||^2`` over the car's horizon variables, subject to its
+    dynamics, lane rows and bounds and ``d_safe^2 - ||p_k - q^j_k||^2 <= 0`` for every other car ``j``
+    and ``k = 1..N``, where ``q^j_k`` are given positions (m). IPOPT through CasADi, built once.
+    """
+
+    def __init__(self, game: RacingGame, car: str):
+        model = game.cars[car]
+        self.game, self.car, self.model = game, car, model
+        self.n_others = game.n_cars - 1
+        N = model.horizon
+        z, x0 = ca.SX.sym("z", model.size), ca.SX.sym("x0", 6)
+        others = ca.SX.sym("others", 2 * N * self.n_others)
+        own = model.positions(z)
+        collision = [game.d_safe ** 2 - ca.sumsqr(own[k] - others[2 * (j * N + k):2 * (j * N + k) + 2])
+                     for j in range(self.n_others) for k in range(N)]
+        dyn, lane = model.dynamics(z, x0), model.lane_rows(z)
+        nlp = {"x": z, "p": ca.vertcat(x0, others), "f": -model.progress(z) + game.beta / 2 * model.effort(z),
+               "g": ca.vertcat(dyn, lane, *collision)}
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-8,
+                "ipopt.max_iter": 200}
+        self.solver = ca.nlpsol(f"best_response_{car}", "ipopt", nlp, opts)
+        self.lbg = np.concatenate([np.zeros(dyn.numel()), np.full(lane.numel() + len(collision), -np.inf)])
+        self.ubg = np.zeros(dyn.numel() + lane.numel() + len(collision))
+
+    def solve(self, x0: np.ndarray, others: Sequence[np.ndarray], guess: np.ndarray | None = None):
+        """``(success, z, seconds)`` for the 6-state ``x0`` and the others' positions ``(N, 2)`` each (k = 1..N)."""
+        start = time.perf_counter()
+        z0 = self.model.lane_keeping_rollout(x0) if guess is None else guess
+        p = np.concatenate([np.asarray(x0, dtype=float)] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
+        r = self.solver(x0=z0, p=p, lbx=self.model.lb, ubx=self.model.ub, lbg=self.lbg, ubg=self.ubg)
+        ok = bool(self.solver.stats()["success"])
+        return ok, np.asarray(r["x"]).reshape(-1), time.perf_counter() - start
+
+
+def constant_speed_positions(game: RacingGame, car: str, x: np.ndarray) -> np.ndarray:
+    """Positions ``(N, 2)`` (m) at ``k = 1..N`` of ``car`` driving on at speed ``v`` in its lane ``e_y``."""
+    k = np.arange(1, game.horizon + 1)
+    X, Y, _ = game.track.frenet_to_global(x[2] + k * game.dt * x[0], np.full(k.size, x[3]))
+    return np.column_stack([X, Y])
+
+
+class _BestResponseAgent(MPCAgent):
+    """An MPC agent whose plans are best responses (shared by the blind and IBR agents)."""
+
+    def __init__(self, agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game):
+        if game is None:
+            game = RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
+                              vehicle_params=vehicle_params)
+        super().__init__(agent_id, game)
+        self._previous: dict[str, np.ndarray] = {}
+
+    def _forget(self) -> None:
+        self._previous = {}
+
+    def _positions(self, car: str, z: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        return self.game.cars[car].trajectory(z, x0)[0][:, 4:6]
+
+    def _guess(self, car: str) -> np.ndarray | None:
+        z = self._previous.get(car)
+        return None if z is None else self.game.cars[car].shift(z)
+
+
+class BlindMPCAgent(_BestResponseAgent):
+    """MPC against constant-speed opponents (see the module docstring); arguments as :class:`GNEMPCAgent`."""
+
+    def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = 0.4, game: RacingGame | None = None):
+        super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
+        self.planner = BestResponseMPC(self.game, agent_id)
+
+    def _plan(self, x) -> Plan:
+        others = [c for c in self.game.players if c != self.agent_id]
+        predicted = {c: constant_speed_positions(self.game, c, x[c]) for c in others}
+        ok, z, seconds = self.planner.solve(x[self.agent_id], [predicted[c] for c in others],
+                                            self._guess(self.agent_id))
+        if ok:
+            self._previous[self.agent_id] = z
+        positions = {c: np.vstack([x[c][4:6], predicted[c]]) for c in others}
+        positions[self.agent_id] = self._positions(self.agent_id, z, x[self.agent_id])
+        status = "solved" if ok else "nlp_failed"
+        return Plan(ok, status, self.game.cars[self.agent_id].trajectory(z, x[self.agent_id])[1], positions, seconds)
+
+
+class IBRAgent(_BestResponseAgent):
+    """Iterated best response between every car's MPC (see the module docstring).
+
+    Extra args: ``max_iterations`` rounds (every car responds once per round), ``tol`` (m):
+    the largest change of any predicted position that still counts as converged.
+    ``rounds`` records how many rounds each step took, ``converged`` how many steps converged.
+    """
+
+    def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = 0.4, max_iterations: int = 5,
+                 tol: float = 1e-3, game: RacingGame | None = None):
+        super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+            raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+        self.max_iterations, self.tol = max_iterations, float(tol)
+        self.planners = {c: BestResponseMPC(self.game, c) for c in self.game.players}
+        self.rounds: list[int] = []
+        self.converged = 0
+
+    def _plan(self, x) -> Plan:
+        cars = self.game.players
+        order = [c for c in cars if c != self.agent_id] + [self.agent_id]  # the agent responds last
+        plans = {c: constant_speed_positions(self.game, c, x[c]) for c in cars}
+        z = {c: self._guess(c) for c in cars}
+        ok = {c: False for c in cars}
+        seconds, rounds, moved = 0.0, 0, np.inf
+        while rounds < self.max_iterations and moved > self.tol:
+            rounds, moved = rounds + 1, 0.0
+            for c in order:
+                good, zc, t = self.planners[c].solve(x[c], [plans[o] for o in cars if o != c], z[c])
+                seconds += t
+                ok[c] = good
+                if good:
+                    new = self._positions(c, zc, x[c])[1:]
+                    moved = max(moved, float(np.max(np.abs(new - plans[c]))))
+                    plans[c], z[c] = new, zc
+                else:
+                    moved = np.inf
+        self.rounds.append(rounds)
+        self.converged += int(moved <= self.tol)
+        me = self.agent_id
+        if ok[me]:
+            self._previous = {c: z[c] for c in cars if z[c] is not None}
+        positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
+        inputs = self.game.cars[me].trajectory(z[me], x[me])[1] if z[me] is not None else np.zeros((self.game.horizon, 2))
+        return Plan(ok[me], "solved" if ok[me] else "nlp_failed", inputs, positions, seconds)
+
+
+class NormalizedAgent(GNEMPCAgent):
+    """The GNE-MPC agent fixed at the normalized equilibrium (``alpha = 1``)."""
+
+    def __init__(self, agent_id: str = "car_0", track: Track | str = "L", **kwargs):
+        if "alpha" in kwargs:
+            raise ValueError("NormalizedAgent plays alpha = 1; use GNEMPCAgent for another alpha")
+        super().__init__(agent_id, track, alpha=1.0, **kwargs)

@@ -1,0 +1,81 @@
+"""The GNE-MPC agent: solve the racing dynamic game every step, apply the first input.
+
+``alpha`` is ARCHITECTURE.md's: the agent's own shared-multiplier factor over its
+opponents' (``alpha < 1`` more aggressive, ``1`` the normalized equilibrium, ``> 1`` more
+yielding). The agent believes every opponent plays factor 1.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from gne_racing_env.racing.game import RacingGame, RacingSolution
+from gne_racing_env.racing.track import Track
+from gne_racing_env.racing.vehicle import VehicleParams
+
+from .base import MPCAgent, Plan, as_track
+
+
+class GNEMPCAgent(MPCAgent):
+    """Receding-horizon GNE agent owning one compiled :class:`RacingGame`.
+
+    Every step it solves the game from the observed states, warm-started (primal and dual)
+    from its previous solution shifted by one step; when that fails, from a cold start
+    (:meth:`RacingGame.cold_start`); when both fail, :class:`~.base.MPCAgent`'s fallback.
+
+    Args:
+        agent_id: own car, ``car_0`` .. ``car_{n-1}``.
+        track: a :class:`Track` or a built-in track name.
+        alpha: own factor / opponents' factor, finite and > 0.
+        n_cars, vehicle_params, horizon, dt, beta, d_safe: the game (see :class:`RacingGame`);
+            ``vehicle_params`` is what the agent believes about every car.
+        tol: MCP natural-residual tolerance; time_limit: wall seconds per solve attempt.
+        game: an already built :class:`RacingGame` to reuse (then the game arguments are
+            ignored); agents of one configuration can share it (solves are sequential).
+    """
+
+    def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = 0.4, tol: float = 1e-6,
+                 time_limit: float = 0.5, game: RacingGame | None = None):
+        if game is None:
+            game = RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
+                              vehicle_params=vehicle_params)
+        super().__init__(agent_id, game)
+        self.alpha = alpha
+        self.tol, self.time_limit = float(tol), float(time_limit)
+        self.last_solution: RacingSolution | None = None
+
+    @property
+    def alpha(self) -> float:
+        return self._alpha
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        """Set a new aggressiveness (takes effect at the next step; rebuilds nothing)."""
+        value = float(value)
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"alpha must be finite and strictly positive, got {value}")
+        self._alpha = value
+        self.factors = {car: (value if car == self.agent_id else 1.0) for car in self.game.players}
+
+    def _forget(self) -> None:
+        self.last_solution = None
+
+    def _plan(self, x) -> Plan:
+        spent, sol = 0.0, None
+        if self.last_solution is not None and self.last_solution.converged:
+            sol = self._solve(x, self.game.shift(self.last_solution, x))
+            spent += sol.solve_time
+        if sol is None or not sol.converged:
+            sol = self._solve(x, None)
+            spent += sol.solve_time
+        if sol.converged:
+            self.last_solution = sol
+        return Plan(sol.converged, sol.status, sol.inputs[self.agent_id],
+                    {car: sol.positions(car) for car in self.game.players}, spent)
+
+    def _solve(self, x, guess) -> RacingSolution:
+        return self.game.solve(x, factors=self.factors, initial_guess=guess, tol=self.tol,
+                               time_limit=self.time_limit)

@@ -1,0 +1,116 @@
+"""Reliability and speed of the racing-game solve on random two-car L-track starts (RACING.md).
+
+The DG-SQP-style study: seeded random starts from ``sample_reliability_start`` (car_0
+``s ~ U[0, L]``, ``e_y ~ U[-(H-0.1), H-0.1]``, ``v ~ U[1.5, 2.5]``; car_1 within 0.55 m,
+speed x U[0.75, 1.25]; resampled while the bodies touch). Starts whose centres are closer
+than ``d_safe`` (bodies apart, collision discs overlapping) violate the game's collision
+rows already and admit no solution (IPOPT proves every one of them infeasible); they are
+resampled too and counted (a GNE-MPC agent reports them as ``"contact"``). For every start:
+
+- ``cold``: :meth:`RacingGame.solve` with no guess: the weighted-potential NLP start
+  (IPOPT) polished by our MCP solver; the time includes the NLP;
+- ``warm``: after a cold solve, both cars apply their first input in the 10-sub-step
+  simulator, and the game is re-solved at the new state from the shifted solution
+  (primal and dual) -- the receding-horizon situation of a GNE-MPC agent;
+- ``warm, cold retry``: what the agent does -- the warm solve, and a cold one if it fails;
+- ``MCP alone (lane-keeping start)``: the baseline, our MCP solver (``method="auto"``)
+  from the constant-speed lane-keeping rollouts, no NLP.
+
+Solved = MCP natural residual <= ``--tol``; certified = ``RacingGame.verify`` (best
+responses by IPOPT, local) finds no gap. Prints a markdown table (times in ms). Targets:
+>= 99 % solved, warm median < 5 ms, cold median < 30 ms.
+
+    python benchmarks/racing_solver_bench.py [--instances 300] [--quick] [--seed 0] [--alpha 1]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.scenarios import sample_reliability_start
+from gne_racing_env.racing.track import make_track
+
+
+def _row(name, records, baseline_median=None):
+    solved = np.array([r[0] for r in records], dtype=bool)
+    t = np.array([r[1] for r in records]) * 1e3
+    cert = [r[2] for r in records if r[2] is not None]
+    ratio = f"{np.median(t) / baseline_median:.2f}" if baseline_median else "1.00"
+    return (f"| {name} | {len(records)} | {100 * solved.mean():.1f} % | {np.median(t):.1f} | "
+            f"{np.percentile(t, 95):.1f} | {t.max():.1f} | "
+            f"{(100 * np.mean(cert)) if cert else float('nan'):.1f} % | {ratio} |")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--instances", type=int, default=300, help="random starts (default 300)")
+    p.add_argument("--quick", action="store_true", help="30 instances, no certificates")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--alpha", type=float, default=1.0, help="factor(car_1) / factor(car_0) (default 1)")
+    p.add_argument("--tol", type=float, default=1e-6, help="MCP natural-residual tolerance")
+    p.add_argument("--time-limit", type=float, default=1.0, help="seconds per solve")
+    args = p.parse_args(argv)
+    n = 30 if args.quick else args.instances
+    if n < 1:
+        raise SystemExit("--instances must be positive")
+    certify = not args.quick
+
+    track = make_track("L")
+    built = time.perf_counter()
+    game = RacingGame(track)
+    built = time.perf_counter() - built
+    rng = np.random.default_rng(args.seed)
+    opts = dict(alpha=args.alpha, tol=args.tol, time_limit=args.time_limit)
+    rows = {"cold": [], "warm": [], "warm, cold retry": [], "MCP alone (lane-keeping start)": []}
+    failures = []
+    overlapping = 0
+    for i in tqdm(range(n), desc="racing solver bench"):
+        start = sample_reliability_start(track, rng)
+        while np.hypot(*(start["car_0"][4:6] - start["car_1"][4:6])) < game.d_safe:
+            overlapping += 1
+            start = sample_reliability_start(track, rng)
+        cold = game.solve(start, **opts)
+        ok_cert = game.verify(cold).is_equilibrium if (certify and cold.converged) else None
+        rows["cold"].append((cold.converged, cold.solve_time, ok_cert if cold.converged else (False if certify else None)))
+        lane = game.solve(start, initial_guess=game.lane_keeping_start(start), **opts)
+        rows["MCP alone (lane-keeping start)"].append((lane.converged, lane.solve_time, None))
+        if not lane.converged:
+            failures.append((i, "lane-keeping", lane.status, lane.residual))
+        if not cold.converged:
+            failures.append((i, "cold", cold.status, cold.residual))
+            continue
+        nxt = {c: game.cars[c].vehicle.step(start[c], cold.inputs[c][0]) for c in game.players}
+        warm = game.solve(nxt, initial_guess=game.shift(cold, nxt), **opts)
+        ok_cert = game.verify(warm).is_equilibrium if (certify and warm.converged) else None
+        rows["warm"].append((warm.converged, warm.solve_time, ok_cert if warm.converged else (False if certify else None)))
+        retry, spent = warm, warm.solve_time
+        if not warm.converged:
+            failures.append((i, "warm", warm.status, warm.residual))
+            retry = game.solve(nxt, **opts)
+            spent += retry.solve_time
+        rows["warm, cold retry"].append((retry.converged, spent, None))
+
+    base = np.median([r[1] for r in rows["MCP alone (lane-keeping start)"]]) * 1e3
+    print(f"\nRacing game on track L: two cars, N = {game.horizon}, {game.gnep.compiled().mcp.n} MCP variables, "
+          f"alpha = {args.alpha}, tol = {args.tol:g}, seed {args.seed}; game built in {built:.1f} s; "
+          f"{overlapping} starts with centres closer than d_safe = {game.d_safe} m resampled\n")
+    print("| start | instances | solved | median ms | p95 ms | max ms | certified | median / MCP alone |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, rec in rows.items():
+        if rec:
+            print(_row(name, rec, base))
+    if failures:
+        print("\nfailures (instance, start, status, residual):")
+        for f in failures[:20]:
+            print(f"  {f[0]:4d} {f[1]:13s} {f[2]:15s} {f[3]:.2e}")
+        if len(failures) > 20:
+            print(f"  ... {len(failures) - 20} more")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Experiments on top of the racing layer: single races, the paired Monte Carlo study, statistics."""

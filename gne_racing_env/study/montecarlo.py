@@ -1,0 +1,180 @@
+"""The paper's paired Monte Carlo study on the L track (section VII, Table "MC results").
+
+Every start is sampled once from the paper's table (:func:`sample_paper_mc`, seeded) and
+raced twice: the ego (``car_0``, faster, trailing) plays ``alpha = 1`` (*normalized*) and
+``alpha = ego_alpha`` (*non-normalized*), the opponent (``car_1``) plays
+``opponent_alpha`` in both. Each car re-solves its own game every step. Starts are drawn
+before any race runs and every race is deterministic, so the results do not depend on the
+number of workers or on the backend.
+"""
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
+from ..racing.track import make_track
+from .race import EGO, OPPONENT, make_race_env, run_race
+from .stats import mcnemar_exact, wilson_interval
+
+STRATEGIES = ("normalized", "non_normalized")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What to race. Speeds in m/s; ``steps`` closed-loop steps of the env's ``dt`` (0.1 s)."""
+
+    runs: int = 100
+    seed: int = 0
+    ego_alpha: float = 0.05
+    opponent_alpha: float = 1.0
+    track: str = "L"
+    steps: int = 20
+    v_max: tuple[float, float] = PAPER_MC_V_MAX
+
+    def __post_init__(self):
+        if int(self.runs) != self.runs or self.runs < 1:
+            raise ValueError(f"runs must be a positive integer, got {self.runs}")
+        if int(self.steps) != self.steps or self.steps < 1:
+            raise ValueError(f"steps must be a positive integer, got {self.steps}")
+        for name in ("ego_alpha", "opponent_alpha"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name.replace('_', '-')} must be a positive number, got {value}")
+        make_track(self.track)  # unknown names raise ValueError listing the built-ins
+
+    def alphas(self, strategy: str) -> tuple[float, float]:
+        """``(ego alpha, opponent alpha)`` of a strategy."""
+        return (1.0 if strategy == "normalized" else self.ego_alpha, self.opponent_alpha)
+
+
+def sample_starts(config: StudyConfig) -> list[dict[str, np.ndarray]]:
+    """The study's starts, one per run, from one generator seeded with ``config.seed``."""
+    track = make_track(config.track)
+    rng = np.random.default_rng(config.seed)
+    return [sample_paper_mc(track, rng) for _ in range(config.runs)]
+
+
+class PairRacer:
+    """Races one start under both strategies; keeps its env and agents between races."""
+
+    def __init__(self, config: StudyConfig):
+        from agents import GNEMPCAgent
+
+        self.config = config
+        self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
+        params = self.env.params
+        ego_alphas = {config.alphas(s)[0] for s in STRATEGIES}
+        self.egos = {a: GNEMPCAgent(EGO, track=self.env.track, alpha=a, vehicle_params=params) for a in ego_alphas}
+        self.opponent = GNEMPCAgent(OPPONENT, track=self.env.track, alpha=config.opponent_alpha,
+                                    vehicle_params=params)
+
+    def race(self, index: int, start: dict) -> dict:
+        record = {"index": index, "start": {a: np.asarray(x).tolist() for a, x in start.items()}}
+        for strategy in STRATEGIES:
+            ego = self.egos[self.config.alphas(strategy)[0]]
+            result = run_race(self.env, {EGO: ego, OPPONENT: self.opponent}, start, steps=self.config.steps)
+            record[strategy] = result.summary()
+        return record
+
+
+_RACER: PairRacer | None = None
+
+
+def _init_worker(config: StudyConfig) -> None:
+    global _RACER
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _RACER = PairRacer(config)
+
+
+def _race_in_worker(job: tuple[int, dict]) -> dict:
+    return _RACER.race(*job)
+
+
+def run_races(config: StudyConfig, starts, workers: int = 1, backend: str = "local", progress: bool = True):
+    """Yield one record per start (in start order), racing on ``workers`` processes."""
+    jobs = list(enumerate(starts))
+    bar = tqdm(total=len(jobs), desc="races", unit="race", disable=not progress)
+    try:
+        if backend == "ray":
+            from .ray_backend import race_pairs_on_ray
+
+            for record in race_pairs_on_ray(config, jobs, workers):
+                bar.update()
+                yield record
+        elif backend != "local":
+            raise ValueError(f"unknown backend {backend!r}; use 'local' or 'ray'")
+        elif workers <= 1:
+            racer = PairRacer(config)
+            for job in jobs:
+                yield racer.race(*job)
+                bar.update()
+        else:
+            pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(config,))
+            try:
+                for record in pool.map(_race_in_worker, jobs):
+                    bar.update()
+                    yield record
+            finally:  # on Ctrl-C do not wait for the queued races
+                pool.shutdown(wait=False, cancel_futures=True)
+    finally:
+        bar.close()
+
+
+def summarize(config: StudyConfig, races: list[dict]) -> dict:
+    """The results document: per-strategy rates with Wilson intervals, the paired McNemar test."""
+    n = len(races)
+    out = {"runs": n, "seed": config.seed, "track": config.track, "complete": n == config.runs,
+           "config": {**asdict(config), "v_max": list(config.v_max)}, "strategies": {}}
+    wins = {}
+    for strategy in STRATEGIES:
+        rows = [r[strategy] for r in races]
+        wins[strategy] = np.array([r["win"] for r in rows], dtype=bool)
+        k = int(wins[strategy].sum())
+        solves = sum(r["solves"][EGO] for r in rows)
+        failures = sum(r["failures"][EGO] for r in rows)
+        out["strategies"][strategy] = {
+            "alpha": config.alphas(strategy)[0],
+            "opponent_alpha": config.opponent_alpha,
+            "wins": k,
+            "win_rate": k / n if n else float("nan"),
+            "win_ci95": list(wilson_interval(k, n)),
+            "crash_rate": float(np.mean([r["crash"] for r in rows])) if n else float("nan"),
+            "offtrack_rate": float(np.mean([r["offtrack"] for r in rows])) if n else float("nan"),
+            "mean_final_gap": float(np.mean([r["final_gap"] for r in rows])) if n else float("nan"),
+            "solver_failure_rate": failures / solves if solves else 0.0,
+        }
+    paired = mcnemar_exact(wins["normalized"], wins["non_normalized"])
+    out["paired"] = {"both_win": paired.both_win, "only_non_normalized": paired.only_b,
+                     "only_normalized": paired.only_a, "neither": paired.neither, "p_value": paired.p_value}
+    out["races"] = races
+    return out
+
+
+def run_study(config: StudyConfig, out_dir, workers: int = 1, backend: str = "local", progress: bool = True) -> dict:
+    """Race the study, write ``out_dir/results.json`` and ``out_dir/starts.png``; return the results.
+
+    On Ctrl-C the races finished so far are summarized and saved (``"complete": false``)
+    before ``KeyboardInterrupt`` propagates.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    races: list[dict] = []
+    try:
+        for record in run_races(config, sample_starts(config), workers, backend, progress):
+            races.append(record)
+    finally:
+        results = summarize(config, races)
+        (out_dir / "results.json").write_text(json.dumps(results, indent=1))
+        if races:
+            from .plots import plot_starts
+
+            plot_starts(make_track(config.track), races, out_dir / "starts.png",
+                        {s: config.alphas(s)[0] for s in STRATEGIES})
+    return results

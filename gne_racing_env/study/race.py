@@ -1,0 +1,133 @@
+"""One closed-loop race: agents act on the env's states, the env steps, the outcome is scored.
+
+An *agent* here is any object with ``act(states: dict[agent, 6-state]) -> [a, delta]``; it may
+also have ``reset()`` (forget warm starts between races), ``stats`` (with attributes ``solves``,
+``failures`` and ``solve_times`` in s, as :class:`agents.base.SolveStats`) and ``last_plan`` (``{car: (N+1, 2) predicted X, Y}``,
+drawn by the renderer). The GNE-MPC agents and the baselines in :mod:`agents` all are.
+
+Scoring (car_0 is the *ego*, car_1 the *opponent*, as in the paper's Monte Carlo study):
+``gap = s_ego - s_opp`` (m), measured along the track as the shortest signed distance at the
+start and then accumulated from both cars' progress, so laps and wrap-around are handled.
+The ego **wins** when it ends ahead (``gap > 0``) without having touched the opponent or
+left the track; a **crash** is car-car contact, **off-track** is the ego leaving the track.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..envs import parallel_env
+from ..racing.track import Track
+
+EGO, OPPONENT = "car_0", "car_1"
+
+
+@dataclass
+class RaceResult:
+    """The outcome of one race, from the ego's (``car_0``) point of view. Distances in m."""
+
+    win: bool
+    crash: bool
+    offtrack: bool
+    opponent_offtrack: bool
+    initial_gap: float
+    final_gap: float
+    steps: int
+    solves: dict[str, int]
+    failures: dict[str, int]
+    solve_times: dict[str, list[float]] = field(repr=False)
+    frames: list[np.ndarray] = field(default_factory=list, repr=False)
+
+    def summary(self) -> dict:
+        """JSON-ready outcome without frames or per-solve timings."""
+        return {"win": self.win, "crash": self.crash, "offtrack": self.offtrack,
+                "opponent_offtrack": self.opponent_offtrack, "initial_gap": self.initial_gap,
+                "final_gap": self.final_gap, "steps": self.steps, "solves": self.solves,
+                "failures": self.failures}
+
+
+def signed_gap(track: Track, s_ego: float, s_opp: float) -> float:
+    """``s_ego - s_opp`` (m); on a closed track the shortest signed distance in ``[-L/2, L/2)``."""
+    d = float(s_ego - s_opp)
+    if track.closed:
+        d = (d + 0.5 * track.length) % track.length - 0.5 * track.length
+    return d
+
+
+def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: bool = False,
+             allow_contact: bool = False) -> RaceResult:
+    """Race ``agents`` (one per env agent) for at most ``steps`` steps from ``initial_states``.
+
+    The env is reset with the given states; every step each live agent acts on
+    ``env.states``. With ``record=True`` the env must render ``rgb_array``: a frame is taken
+    at the start and after every step, with each agent's ``last_plan`` overlaid.
+    """
+    if set(agents) != set(env.possible_agents):
+        raise ValueError(f"need one agent for each of {env.possible_agents}, got {sorted(agents)}")
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    for agent in agents.values():
+        if hasattr(agent, "reset"):
+            agent.reset()
+    before = {name: _counters(a) for name, a in agents.items()}  # agents may count across races
+    _, infos = env.reset(options={"initial_states": initial_states, "allow_contact": allow_contact})
+    initial_gap = signed_gap(env.track, infos[EGO]["state"][2], infos[OPPONENT]["state"][2])
+    frames = [env.render()] if record else []
+    crash, offtrack, opp_offtrack = bool(infos[EGO]["contact"]), False, False
+    last = infos
+    taken = 0
+    while env.agents and taken < steps:
+        states = env.states
+        actions = {}
+        for name in env.agents:
+            actions[name] = agents[name].act(states)
+            plan = getattr(agents[name], "last_plan", None)
+            if record and plan is not None and name in plan:
+                env.set_plan(name, plan[name])
+        _, _, _, _, infos = env.step(actions)
+        taken += 1
+        last = {**last, **infos}
+        crash |= bool(last[EGO]["contact"])
+        offtrack |= bool(last[EGO]["off_track"])
+        opp_offtrack |= bool(last[OPPONENT]["off_track"])
+        if record:
+            frames.append(env.render())
+    final_gap = initial_gap + float(last[EGO]["progress"] - last[OPPONENT]["progress"])
+    after = {name: _counters(a) for name, a in agents.items()}
+    return RaceResult(
+        win=bool(final_gap > 0 and not crash and not offtrack), crash=crash, offtrack=offtrack,
+        opponent_offtrack=opp_offtrack, initial_gap=initial_gap, final_gap=final_gap, steps=taken,
+        solves={n: after[n][0] - before[n][0] for n in agents},
+        failures={n: after[n][1] - before[n][1] for n in agents},
+        solve_times={n: after[n][2][len(before[n][2]):] for n in agents},
+        frames=frames)
+
+
+def _counters(agent) -> tuple[int, int, list[float]]:
+    """``(solves, failures, solve_times)`` of an agent's ``stats`` so far (zeros if it has none)."""
+    stats = getattr(agent, "stats", None)
+    return (int(getattr(stats, "solves", 0)), int(getattr(stats, "failures", 0)),
+            list(getattr(stats, "solve_times", [])))
+
+
+AGENT_KINDS = ("gne", "blind", "ibr")
+
+
+def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params):
+    """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC) or
+    ``ibr`` (iterated best response); the baselines ignore ``alpha``."""
+    from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent
+
+    if kind == "gne":
+        return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)
+    if kind == "blind":
+        return BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params)
+    if kind == "ibr":
+        return IBRAgent(agent_id, track=track, vehicle_params=vehicle_params)
+    raise ValueError(f"unknown agent kind {kind!r}; available: {', '.join(AGENT_KINDS)}")
+
+
+def make_race_env(track, v_max=(3.0, 2.85), render_mode=None, steps: int = 20):
+    """The two-car env of the paper's races: ego ``car_0`` and opponent ``car_1`` top speeds ``v_max``."""
+    return parallel_env(track=track, n_cars=2, v_max=v_max, render_mode=render_mode, max_steps=steps)

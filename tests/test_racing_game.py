@@ -1,0 +1,169 @@
+"""The racing dynamic game: equilibria of the paper's examples, the model, warm starts, bad input."""
+import numpy as np
+import pytest
+
+from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.horizon import KAPPA_BLEND, CarHorizon, SmoothedTrack
+from gne_racing_env.racing.scenarios import sample_reliability_start
+from gne_racing_env.racing.sweep import alpha_grid, alpha_sweep, frenet_state
+from gne_racing_env.racing.track import make_track
+from gne_racing_env.racing.vehicle import VehicleParams
+
+
+@pytest.fixture(scope="module")
+def straight_game():
+    return RacingGame(make_track("straight"))
+
+
+@pytest.fixture(scope="module")
+def curve_game():
+    return RacingGame(make_track("curve"))
+
+
+@pytest.fixture(scope="module")
+def l_game():
+    return RacingGame(make_track("L"))
+
+
+def test_straight_sweep_is_continuous_and_costs_follow_corollary_2(straight_game):
+    result = alpha_sweep("straight", alpha_grid(13), game=straight_game)
+    assert all(s.converged for s in result.solutions)
+    assert all(result.certified)
+    assert result.jumps == []
+    x = np.array([np.concatenate([s.solution.x[c] for c in ("car_0", "car_1")]) for s in result.solutions])
+    assert np.max(np.abs(np.diff(x, axis=0))) < 0.05  # neighbours a factor 2.15 apart move < 5 cm
+    # alpha = factor(car_1) / factor(car_0): growing alpha shrinks car_0's relative factor.
+    j0, j1 = result.costs("car_0"), result.costs("car_1")
+    assert np.all(np.diff(j0) <= 1e-7) and np.all(np.diff(j1) >= -1e-7)
+    assert j0[0] - j0[-1] > 0.02 and j1[-1] - j1[0] > 0.005
+    # the collision row binds: the cars pass at exactly d_safe, on either side of the lane
+    for s in result.solutions:
+        assert s.min_distance() == pytest.approx(0.4, abs=1e-5)
+        assert s.states["car_0"][-1, 3] > 0 > s.states["car_1"][-1, 3]
+    # alpha -> 0: car_1 (aggressive) keeps its lane, car_0 yields; alpha -> inf the reverse
+    lat = {c: [np.ptp(s.states[c][:, 3]) for s in (result.solutions[0], result.solutions[-1])] for c in ("car_0", "car_1")}
+    assert lat["car_1"][0] < lat["car_1"][1] and lat["car_0"][0] > lat["car_0"][1]
+
+
+def test_curve_has_two_solution_types_and_a_cost_jump(curve_game):
+    result = alpha_sweep("curve", game=curve_game)  # the default 33-point grid, 0.01 .. 100
+    assert all(s.converged for s in result.solutions)
+    assert len(result.jumps) == 1
+    k = result.jumps[0]
+    # type 1 (small alpha, car_1 aggressive): car_1 overtakes on the inside of the turn, well ahead
+    # after 1 s; type 2 (large alpha, car_0 aggressive): car_0 holds car_1 back, level at best
+    gap = np.array([s.states["car_1"][-1, 2] - s.states["car_0"][-1, 2] for s in result.solutions])
+    assert np.all(gap[:k] > 0.5) and np.all(gap[k:] < 0.2)
+    assert all(s.states["car_1"][-1, 3] > s.states["car_0"][-1, 3] + 0.2 for s in result.solutions[:k])
+    j0, j1 = result.costs("car_0"), result.costs("car_1")
+    assert j0[k - 1] - j0[k] > 0.5 and j1[k] - j1[k - 1] > 0.5
+    assert 1.0 < result.alphas[k - 1] < result.alphas[k] < 20.0
+    # within the first branch, continuous; the certificate (local best responses) holds mostly
+    x = np.array([np.concatenate([s.solution.x[c] for c in ("car_0", "car_1")]) for s in result.solutions[:k]])
+    assert np.max(np.abs(np.diff(x, axis=0))) < 0.2
+    assert sum(result.certified) >= 0.75 * len(result.certified)
+
+
+def test_solution_is_feasible_and_matches_the_simulator(l_game):
+    rng = np.random.default_rng(3)
+    start = sample_reliability_start(l_game.track, rng)
+    sol = l_game.solve(start)
+    assert sol.converged and sol.residual <= 1e-6
+    assert sol.min_distance() >= 0.4 - 1e-6
+    for car, model in l_game.cars.items():
+        x, u = sol.states[car], sol.inputs[car]
+        assert np.all(np.abs(x[1:, 3]) <= model.e_y_max + 1e-9)
+        assert np.all((x[1:, 0] >= -1e-9) & (x[1:, 0] <= model.params.v_max + 1e-9))
+        # one step of the 10-sub-step simulator (exact curvature) from every predicted state:
+        # equal away from segment joins, within the curvature blend's error (kappa w ln 2) near them
+        sim = np.array([model.vehicle.step(x[k], u[k]) for k in range(l_game.horizon)])
+        err = np.max(np.abs(sim[:, :4] - x[1:, :4]), axis=1)
+        joins = np.concatenate([l_game.track.s_start, [l_game.track.length]])
+        near = [np.min(np.abs(joins - l_game.track.wrap(x[k:k + 2, 2])[:, None])) < 0.3 for k in range(l_game.horizon)]
+        assert np.all(err[~np.array(near)] < 1e-4)
+        assert np.all(err < 0.9 * KAPPA_BLEND * np.log(2) + 1e-3)
+        assert np.max(np.hypot(*(sim[:, 4:] - x[1:, 4:]).T)) < 1e-2
+
+
+def test_costs_are_the_papers(l_game):
+    sol = l_game.solve(sample_reliability_start(l_game.track, np.random.default_rng(5)))
+    for car, other in (("car_0", "car_1"), ("car_1", "car_0")):
+        expected = -sol.states[car][-1, 2] + sol.states[other][-1, 2] + 0.05 * np.sum(sol.inputs[car] ** 2)
+        assert sol.costs[car] == pytest.approx(expected, abs=1e-9)
+
+
+def test_shifted_warm_start_converges_in_a_few_iterations(l_game):
+    rng = np.random.default_rng(11)
+    start = sample_reliability_start(l_game.track, rng)
+    first = l_game.solve(start, alpha=0.5)
+    assert first.converged
+    nxt = {c: l_game.cars[c].vehicle.step(start[c], first.inputs[c][0]) for c in l_game.players}
+    guess = l_game.shift(first, nxt)
+    np.testing.assert_allclose(guess.x["car_0"][:-6], first.solution.x["car_0"][6:])
+    again = l_game.solve(nxt, alpha=0.5, initial_guess=guess)
+    assert again.converged and again.iterations <= 30
+    # the shifted plan predicted the new solution's first stages closely
+    assert np.max(np.abs(again.states["car_0"][1:5, 2] - first.states["car_0"][2:6, 2])) < 0.05
+
+
+def test_closed_track_unwraps_s_across_the_start_line(l_game):
+    L = l_game.track.length
+    ahead = frenet_state(l_game.track, 2.0, 0.2, 0.2)
+    behind = frenet_state(l_game.track, 2.0, L - 0.5, -0.2)
+    x = l_game.unwrap({"car_0": ahead, "car_1": behind})
+    assert x["car_1"][2] == pytest.approx(-0.5)
+    sol = l_game.solve({"car_0": ahead, "car_1": behind})
+    assert sol.converged
+    gap = sol.states["car_0"][-1, 2] - sol.states["car_1"][-1, 2]
+    assert 0.0 < gap < 1.5 and sol.costs["car_1"] > 0 > sol.costs["car_0"]
+
+
+def test_three_cars_use_the_opponents_mean_progress():
+    track = make_track("straight")
+    game = RacingGame(track, n_cars=3, horizon=4)
+    start = {"car_0": frenet_state(track, 1.0, 2.0, 0.0), "car_1": frenet_state(track, 1.5, 1.0, 0.25),
+             "car_2": frenet_state(track, 1.5, 1.0, -0.25)}
+    sol = game.solve(start)
+    assert sol.converged and sol.min_distance() >= 0.4 - 1e-6
+    assert game.gnep.n_shared == 3 * 4
+    sN = {c: sol.states[c][-1, 2] for c in game.players}
+    for car in game.players:
+        rivals = np.mean([sN[o] for o in game.players if o != car])
+        assert sol.costs[car] == pytest.approx(-sN[car] + rivals + 0.05 * np.sum(sol.inputs[car] ** 2), abs=1e-9)
+
+
+def test_smoothed_curvature_equals_the_track_away_from_joins():
+    import casadi as ca
+
+    track = make_track("L")
+    s = ca.SX.sym("s")
+    kappa = ca.Function("kappa", [s], [SmoothedTrack(track).kappa_casadi(s)])
+    grid = np.linspace(-2.0, 2 * track.length, 4001)
+    joins = np.concatenate([track.s_start + k * track.length for k in range(-1, 3)])
+    far = np.min(np.abs(grid[:, None] - joins[None, :]), axis=1) > 0.5
+    np.testing.assert_allclose(np.array(kappa(grid)).ravel()[far], track.kappa(grid)[far], atol=1e-4)
+    mid = float(kappa(track.s_start[1]))  # a join: the mean of its neighbours
+    assert mid == pytest.approx(track.kappa_seg[1] / 2, abs=1e-6)
+
+
+def test_bad_input_is_rejected(straight_game):
+    track = straight_game.track
+    good = {"car_0": frenet_state(track, 1.0, 1.0, 0.1), "car_1": frenet_state(track, 1.0, 0.0, -0.1)}
+    with pytest.raises(KeyError):
+        straight_game.solve({"car_0": good["car_0"]})
+    with pytest.raises(KeyError):
+        straight_game.solve({**good, "car_9": good["car_0"]})
+    with pytest.raises(ValueError):
+        straight_game.solve({**good, "car_1": [np.nan] * 6})
+    with pytest.raises(ValueError):
+        straight_game.solve({**good, "car_1": [1.0, 2.0]})
+    with pytest.raises(ValueError):
+        straight_game.solve(good, alpha=1.0, factors={"car_0": 1.0})
+    with pytest.raises(ValueError):
+        straight_game.solve(good, alpha=0.0)
+    with pytest.raises(ValueError):
+        RacingGame(track, n_cars=1)
+    with pytest.raises(ValueError):
+        RacingGame(track, vehicle_params=[VehicleParams()])
+    with pytest.raises(ValueError):
+        CarHorizon(track, VehicleParams(width=1.2))
