@@ -10,6 +10,7 @@ number of workers or on the backend.
 from __future__ import annotations
 
 import json
+import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -37,6 +38,9 @@ class StudyConfig:
     track: str = "L"
     steps: int = 20
     v_max: tuple[float, float] = PAPER_MC_V_MAX
+    #: Wall-clock limit of one solve (s). Solves are always capped in iterations; the default
+    #: (no wall-clock limit) keeps the results independent of machine load and worker count.
+    time_limit: float = math.inf
 
     def __post_init__(self):
         if int(self.runs) != self.runs or self.runs < 1:
@@ -71,9 +75,10 @@ class PairRacer:
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         params = self.env.params
         ego_alphas = {config.alphas(s)[0] for s in STRATEGIES}
-        self.egos = {a: GNEMPCAgent(EGO, track=self.env.track, alpha=a, vehicle_params=params) for a in ego_alphas}
+        self.egos = {a: GNEMPCAgent(EGO, track=self.env.track, alpha=a, vehicle_params=params,
+                                    time_limit=config.time_limit) for a in ego_alphas}
         self.opponent = GNEMPCAgent(OPPONENT, track=self.env.track, alpha=config.opponent_alpha,
-                                    vehicle_params=params)
+                                    vehicle_params=params, time_limit=config.time_limit)
 
     def race(self, index: int, start: dict) -> dict:
         record = {"index": index, "start": {a: np.asarray(x).tolist() for a, x in start.items()}}
@@ -131,7 +136,8 @@ def summarize(config: StudyConfig, races: list[dict]) -> dict:
     """The results document: per-strategy rates with Wilson intervals, the paired McNemar test."""
     n = len(races)
     out = {"runs": n, "seed": config.seed, "track": config.track, "complete": n == config.runs,
-           "config": {**asdict(config), "v_max": list(config.v_max)}, "strategies": {}}
+           "config": {**asdict(config), "v_max": list(config.v_max),
+                                                       "time_limit": None if math.isinf(config.time_limit) else config.time_limit}, "strategies": {}}
     wins = {}
     for strategy in STRATEGIES:
         rows = [r[strategy] for r in races]

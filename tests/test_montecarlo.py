@@ -1,0 +1,67 @@
+"""The paired Monte Carlo study: schema, pairing, worker-count invariance, CLI errors."""
+import json
+
+import numpy as np
+import pytest
+
+from gne_racing_env.cli import main
+from gne_racing_env.racing.track import make_track
+from gne_racing_env.study.montecarlo import STRATEGIES, StudyConfig, run_study, sample_starts
+from gne_racing_env.study.race import signed_gap
+
+CONFIG = StudyConfig(runs=3, seed=7, steps=4)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    one = run_study(CONFIG, tmp_path_factory.mktemp("w1"), workers=1, progress=False)
+    out = tmp_path_factory.mktemp("w2")
+    two = run_study(CONFIG, out, workers=2, progress=False)
+    return one, two, out
+
+
+def test_schema_and_files(study):
+    _, results, out = study
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["runs"] == 3 and on_disk["seed"] == 7 and on_disk["track"] == "L" and on_disk["complete"]
+    assert (out / "starts.png").stat().st_size > 10_000
+    for strategy, alpha in zip(STRATEGIES, (1.0, 0.05)):
+        r = on_disk["strategies"][strategy]
+        assert r["alpha"] == alpha
+        lo, hi = r["win_ci95"]
+        assert 0.0 <= lo <= r["win_rate"] <= hi <= 1.0
+        wins = sum(race[strategy]["win"] for race in on_disk["races"])
+        assert r["win_rate"] == pytest.approx(wins / 3)
+        for key in ("crash_rate", "offtrack_rate", "mean_final_gap", "solver_failure_rate"):
+            assert np.isfinite(r[key])
+    paired = on_disk["paired"]
+    assert paired["both_win"] + paired["only_non_normalized"] + paired["only_normalized"] + paired["neither"] == 3
+    assert 0.0 <= paired["p_value"] <= 1.0
+
+
+def test_pairing_uses_the_same_start(study):
+    _, results, _ = study
+    track = make_track("L")
+    for race, start in zip(results["races"], sample_starts(CONFIG)):
+        assert np.allclose(race["start"]["car_0"], start["car_0"])
+        gap0 = signed_gap(track, start["car_0"][2], start["car_1"][2])
+        for strategy in STRATEGIES:  # both strategies start from exactly this gap
+            assert race[strategy]["initial_gap"] == pytest.approx(gap0, abs=1e-9)
+        assert -1.75 - 1e-9 <= gap0 <= -1.5 + 1e-9
+
+
+def test_worker_count_does_not_change_results(study):
+    one, two, _ = study
+    assert one["races"] == two["races"]
+    assert one["strategies"] == two["strategies"]
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["montecarlo", "--runs", "0"], "runs must be a positive integer"),
+    (["montecarlo", "--track", "nurburgring"], "unknown track"),
+    (["montecarlo", "--ego-alpha", "-1"], "ego-alpha must be a positive number"),
+])
+def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
+    assert main(argv + ["--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert text in err.lower() and "\n" not in err and "Traceback" not in err
