@@ -4,6 +4,7 @@ import time
 import numpy as np
 import pytest
 import scipy.optimize as so
+import scipy.sparse as sp
 
 from gne_racing_env.games.mcp import ParametricMCP
 from gne_racing_env.games.solvers import MCPResult, interior_point, natural_residual, semismooth_newton, solve_mcp
@@ -24,6 +25,18 @@ def test_paths_lcp(method):
     assert isinstance(res, MCPResult) and res.converged and res.status == "solved"
     np.testing.assert_allclose(res.z, z_star, atol=1e-8)
     assert res.residual <= 1e-10 and res.iterations > 0 and res.solve_time > 0
+
+
+@pytest.mark.parametrize("linear_solver", ["qr", "dense", "superlu"])
+def test_paths_lcp_with_every_linear_solver_and_a_jacobian_without_diagonal(linear_solver):
+    """A user Jacobian whose sparse pattern lacks diagonal entries (M's zeros dropped)."""
+    M, q, z_star = path_lcp()
+    mcp = ParametricMCP.from_functions(lambda z: M @ z + q, lambda z: sp.csc_matrix(M), lb=np.zeros(4), ub=np.inf)
+    assert sp.csc_matrix(M).nnz < 16
+    for method in ("interior_point", "semismooth_newton"):
+        res = mcp.solve(tol=1e-10, method=method, linear_solver=linear_solver)
+        assert res.converged
+        np.testing.assert_allclose(res.z, z_star, atol=1e-8)
 
 
 @pytest.mark.parametrize("method", METHODS)

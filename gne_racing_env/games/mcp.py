@@ -114,10 +114,11 @@ class ParametricMCP:
     lb, ub : bounds (``None`` = unbounded; scalars broadcast; ``-inf``/``inf`` allowed).
     name : a name for the CasADi functions (and compiled artefacts).
     jit : compile F and its Jacobians to C (cached on disk; ``RuntimeError`` if compiling
-        fails). Default off, by measurement: CasADi's virtual machine evaluates the
-        310-variable interacting game's F and J in ~20 us, under 10% of a Newton iteration;
-        on the racing game (a 227k-instruction Jacobian) ``gcc -O0`` needed 115 s and the
-        compiled Jacobian was only ~10% faster (4.1 vs 4.5 ms), ``-O1`` took minutes and GBs.
+        fails). Default off, by measurement: on the 310-variable interacting game compiled
+        F and J evaluate ~6x faster, but a whole solve only ~13% (the factorization and the
+        iteration logic dominate) for a 4.6 s first compile of every new problem; on the
+        racing game (a 227k-instruction Jacobian) ``gcc -O0`` needed 115 s for a ~10% faster
+        Jacobian (4.1 vs 4.5 ms) and ``-O1`` minutes and gigabytes.
 
     Evaluation is not thread-safe (one set of buffers per instance).
     """

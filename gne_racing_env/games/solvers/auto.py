@@ -1,19 +1,25 @@
 """``solve_mcp``: one entry point for the box-MCP solvers, with input checks and ``method="auto"``.
 
-``auto`` is a small portfolio, chosen by measurement (``benchmarks/mcp_bench.py``):
+``auto`` is a small portfolio, chosen by measurement (``benchmarks/mcp_bench.py``), run
+stage by stage until one solves. First two stages:
 
-- cold start: interior point until the natural residual is ``<= polish_tol``, then
-  semismooth Newton polishes to ``tol`` (a few iterations, quadratic convergence); if the
-  polish fails the interior point continues to ``tol`` from where it stopped;
-- warm start: semismooth Newton first (it converges in a few steps from a nearby solution);
-- when a stage fails (stalls or diverges), the next one of :data:`COLD_STAGES` runs:
-  Newton from the start, the interior point with a stronger regularization, Newton with a
-  monotone line search, the interior point from the best point reached so far. On the
-  nonconvex interacting game these rescue different instances.
+- cold start (default ``first="interior_point"``): the interior point (robust from poor
+  starts) to ``polish_tol``, semismooth Newton polishing to ``tol`` (if the polish fails the
+  interior point continues to ``tol``); then semismooth Newton from the start. Which of
+  several equilibria a cold solve returns is the interior point's (its central path), so
+  continuation and the paper's examples behave predictably;
+- cold start with ``first="newton"``: semismooth Newton first with a short ``patience``
+  (10 iterations without progress), then the interior point. Measured ~1.5-2x faster on
+  the interacting game and the lane change (fewer iterations), equally reliable, but it
+  may land on a different equilibrium of a game with several;
+- warm start: semismooth Newton first (a few steps from a nearby solution), then the
+  interior point.
 
-The failure reported is a divergence if any stage diverged, else the stage with the
-smallest residual; its ``message`` lists every stage. All stages share one iteration and
-wall-time budget.
+Then :data:`FALLBACK_STAGES`: the interior point started with small multipliers, with a
+stronger regularization, semismooth Newton with a monotone line search, the interior point
+from the best point so far. The failure reported is a divergence if any stage diverged
+(the signature of infeasibility), else the stage with the smallest residual; its
+``message`` lists every stage. All stages share one iteration and wall-time budget.
 """
 from __future__ import annotations
 
@@ -43,6 +49,7 @@ def solve_mcp(
     time_limit: float = 10.0,
     warm_start: bool = False,
     polish_tol: float = 1e-2,
+    first: str = "interior_point",
     **options,
 ) -> MCPResult:
     """Solve ``lb <= z <= ub ⟂ F(z)`` from ``z0``.
@@ -51,7 +58,9 @@ def solve_mcp(
     ``method``: ``"auto"``, ``"interior_point"`` (``"ip"``) or ``"semismooth_newton"``
     (``"newton"``, ``"fb"``). ``tol``: natural-residual tolerance (inf-norm);
     ``max_iter``: total Newton iterations; ``time_limit``: wall time in seconds;
-    ``warm_start``: ``z0`` is close to a solution (e.g. a shifted previous solution).
+    ``warm_start``: ``z0`` is close to a solution (e.g. a shifted previous solution);
+    ``polish_tol``: where ``auto`` hands over from the interior point to Newton;
+    ``first``: ``auto``'s first method from a cold start, ``"interior_point"`` or ``"newton"``.
     Extra ``options`` go to the chosen method (for ``auto``: keys prefixed ``ip_``/``newton_``).
     Raises ``ValueError`` on bad bounds, a bad ``z0`` or an unknown method.
     """
@@ -99,8 +108,14 @@ def solve_mcp(
         return interior_point(fun, jac, lb, ub, ip.z, warm_start=True, eps0=max(tol, 1e-3 * polish_tol),
                               **common, **opts)
 
-    stages = [("newton", "start", {})] if warm_start else []
-    stages += COLD_STAGES[:1] + (COLD_STAGES[2:] if warm_start else COLD_STAGES[1:])
+    if first not in ("interior_point", "newton"):
+        raise ValueError(f"first must be 'interior_point' or 'newton', got {first!r}")
+    newton_first = ("newton", "start", {} if warm_start else {"patience": 10})
+    interior_first = ("interior_point", "start", {})
+    if warm_start or first == "newton":
+        stages = [newton_first, interior_first, *FALLBACK_STAGES]
+    else:
+        stages = [interior_first, ("newton", "start", {}), *FALLBACK_STAGES]
     for kind, start, variant in stages:
         solver = newton if kind == "newton" else interior_then_polish
         begin = z0 if start == "start" else min(tried, key=lambda r: r.residual).z
@@ -116,13 +131,11 @@ def solve_mcp(
     return finish(best)
 
 
-#: The cold plan of ``auto``: (method, start, options) tried in turn until one solves.
-#: ``start`` is the given start or the best point reached so far. The variants differ in
-#: what tends to rescue hard nonconvex instances (measured on the interacting game):
-#: a stronger Newton-matrix regularization, a monotone line search.
-COLD_STAGES = [
-    ("interior_point", "start", {}),
-    ("newton", "start", {}),
+#: What ``auto`` tries, in turn, after its first two stages failed: (method, start,
+#: options), ``start`` being the given start or the best point reached so far. Each rescues
+#: different hard instances of the nonconvex interacting game.
+FALLBACK_STAGES = [
+    ("interior_point", "start", {"margin": 0.1}),
     ("interior_point", "start", {"regularization": 1e-4}),
     ("newton", "start", {"memory": 1}),
     ("interior_point", "best", {}),

@@ -45,6 +45,11 @@ def _fraction_to_boundary(v: np.ndarray, dv: np.ndarray, tau: float) -> float:
     return float(min(1.0, tau * np.min(-v[neg] / dv[neg])))
 
 
+def _amax(v: np.ndarray) -> float:
+    """``max |v|`` (0 for an empty ``v``)."""
+    return float(np.abs(v).max()) if v.size else 0.0
+
+
 def interior_start(z0: np.ndarray, lb: np.ndarray, ub: np.ndarray, margin: float) -> np.ndarray:
     """``z0`` moved at least ``margin`` inside finite bounds (to the midpoint of narrow boxes)."""
     lo = np.where(np.isfinite(lb), lb + margin, -np.inf)
@@ -70,7 +75,7 @@ def interior_point(
     tau: float = 0.995,
     max_inner: int = 20,
     regularization: float = 1e-6,
-    linear_solver: str = "qr",
+    linear_solver: str = "auto",
     tightening: float = 0.1,
     loosening: float = 0.5,
     patience: int = 40,
@@ -84,18 +89,22 @@ def interior_point(
     ``eps0``: initial barrier parameter (default 1 cold, ``max(tol, 1e-6)`` warm);
     ``margin``: how far inside the bounds a start is moved (default 1 cold, ``sqrt(eps0)``
     warm); ``regularization``: the always-on ``eta`` of the Newton matrix;
-    ``tightening``/``loosening``: rates of the ``eps`` updates; ``linear_solver``: ``"qr"`` or
-    ``"superlu"`` (see :mod:`.linalg`); ``patience``: iterations without a 10% improvement
-    of the best natural residual before giving up (``"stalled"``); ``verbose``: print one
-    line per iteration.
+    ``tightening``/``loosening``: rates of the ``eps`` updates; ``linear_solver``:
+    ``"auto"``, ``"qr"``, ``"dense"`` or ``"superlu"`` (see :mod:`.linalg`); ``patience``:
+    iterations without a 10% improvement of the best natural residual before giving up
+    (``"stalled"``); ``verbose``: print one line per iteration.
     """
     if limits is None:  # called directly, not through solve_mcp
         z0 = check_point(z0, np.size(z0))
         lb, ub = check_bounds(lb, ub, z0.size)
         limits = Limits(max_iter, time_limit)
     n = z0.size
-    lo_idx = np.flatnonzero(np.isfinite(lb))
-    up_idx = np.flatnonzero(np.isfinite(ub))
+    # every finite bound b: component idx[b], sign +1 (lower) / -1 (upper), value c[b];
+    # its gap sign (z - c) > 0 and multiplier w[b] > 0
+    lo_idx, up_idx = np.flatnonzero(np.isfinite(lb)), np.flatnonzero(np.isfinite(ub))
+    idx = np.concatenate([lo_idx, up_idx])
+    sign = np.concatenate([np.ones(lo_idx.size), -np.ones(up_idx.size)])
+    c = np.concatenate([lb[lo_idx], ub[up_idx]])
     if eps0 is None:
         eps0 = max(tol, 1e-6) if warm_start else 1.0
     if margin is None:
@@ -114,14 +123,9 @@ def interior_point(
     if not np.all(np.isfinite(F)):
         return result("nonfinite", None, "F is not finite at the (interior) start point")
     eps = float(eps0)
-    gl = z[lo_idx] - lb[lo_idx]
-    gu = ub[up_idx] - z[up_idx]
-    if warm_start:  # multipliers from F's sign: w_l - w_u ~ F, complementarity ~ eps
-        wl = np.maximum(F[lo_idx], eps / gl)
-        wu = np.maximum(-F[up_idx], eps / gu)
-    else:
-        wl = eps / gl
-        wu = eps / gu
+    gap = sign * (z[idx] - c)
+    # warm: multipliers from F (w_lower - w_upper ~ F), complementarity ~ eps
+    w = np.maximum(sign * F[idx], eps / gap) if warm_start else eps / gap
     inner = 0
     best, since_best = np.inf, 0
     while True:
@@ -134,17 +138,14 @@ def interior_point(
         if nat < 0.9 * best:
             best, since_best = nat, 0
         elif since_best >= patience:
-            size = max(np.max(np.abs(z), initial=0.0), np.max(wl, initial=0.0), np.max(wu, initial=0.0))
+            size = max(_amax(z), _amax(w))
             if size > STALL_DIVERGENCE:
                 return result("diverged", F, f"the residual stalls at {best:.3g} while the iterates grow "
                                                f"(|z|, |w| = {size:.1e}): the MCP likely has no solution")
             return result("stalled", F, f"natural residual not below {best:.3g} for {patience} iterations")
         since_best += 1
-        r = F.copy()
-        r[lo_idx] -= wl
-        r[up_idx] += wu
-        kkt = max(np.max(np.abs(r), initial=0.0), np.max(np.abs(gl * wl - eps), initial=0.0),
-                  np.max(np.abs(gu * wu - eps), initial=0.0))
+        r = F - np.bincount(idx, sign * w, minlength=n)
+        kkt = max(_amax(r), _amax(gap * w - eps))
         if kkt <= eps or inner >= max_inner:
             # outer update: tighten eps after a converged inner loop, loosen it after a failed one
             if kkt <= eps:
@@ -152,23 +153,18 @@ def interior_point(
             else:
                 eps = min(eps * (1.0 + loosening), 1.0)
             inner = 0
-        cl = gl * wl - eps
-        cu = gu * wu - eps
-        # reduced Newton system: (J + D + eta I) dz = -r - cl/gl + cu/gu
-        d = np.zeros(n)
-        d[lo_idx] += wl / gl
-        d[up_idx] += wu / gu
-        rhs = -r
-        rhs[lo_idx] -= cl / gl
-        rhs[up_idx] += cu / gu
+        comp = gap * w - eps
+        # reduced Newton system: (J + D + eta I) dz = -r - sum_b sign_b comp_b / gap_b e_idx[b]
+        d = np.bincount(idx, w / gap, minlength=n)
+        rhs = -r - np.bincount(idx, sign * comp / gap, minlength=n)
         dz = system.solve(system.assemble(jac, z, diag=d), rhs)
         if dz is None:
             return result("stalled", F, "Newton matrix singular even after regularization")
-        dwl = (-cl - wl * dz[lo_idx]) / gl
-        dwu = (-cu + wu * dz[up_idx]) / gu
-        # bounded components step by their gaps' rule, free ones together with the slacks w
-        a_b = min(_fraction_to_boundary(gl, dz[lo_idx], tau), _fraction_to_boundary(gu, -dz[up_idx], tau))
-        a_w = min(_fraction_to_boundary(wl, dwl, tau), _fraction_to_boundary(wu, dwu, tau))
+        dgap = sign * dz[idx]
+        dw = (-comp - w * dgap) / gap
+        # bounded components step by their gaps' rule, free ones together with the multipliers
+        a_b = _fraction_to_boundary(gap, dgap, tau)
+        a_w = _fraction_to_boundary(w, dw, tau)
         z_new = z + np.where(bounded, a_b, a_w) * dz
         F_new = fun(z_new)
         it += 1
@@ -180,11 +176,9 @@ def interior_point(
         if not np.all(np.isfinite(F_new)):
             return result("nonfinite", F, "F became NaN/inf at an interior-point iterate")
         z, F = z_new, F_new
-        wl = wl + a_w * dwl
-        wu = wu + a_w * dwu
-        gl = z[lo_idx] - lb[lo_idx]
-        gu = ub[up_idx] - z[up_idx]
-        size = max(np.max(np.abs(z), initial=0.0), np.max(wl, initial=0.0), np.max(wu, initial=0.0))
+        w = w + a_w * dw
+        gap = sign * (z[idx] - c)
+        size = max(_amax(z), _amax(w))
         if size > DIVERGENCE_BOUND:
             return result("diverged", F, f"iterates diverged (|z|, |w| > {DIVERGENCE_BOUND:.0e}): "
                                            "the MCP likely has no solution")

@@ -5,13 +5,17 @@ the Jacobian's sparsity pattern plus the diagonal. When the Jacobian comes with 
 index arrays every call (as :class:`~gne_racing_env.games.mcp.ParametricMCP` guarantees), the
 pattern analysis is done once and each assembly is a few vectorized array operations.
 
-Two factorizations (``linear_solver``):
+Factorizations (``linear_solver``):
 
-- ``"qr"`` (default): CasADi's sparse QR, symbolically analysed once per sparsity pattern
-  (after a COLAMD fill-reducing permutation) and cached, called through fixed buffers. QR
-  needs no pivoting, so it is stable on the indefinite, nonsymmetric matrices of games.
-  Measured ~4x faster than SuperLU on a 310-variable game matrix (115 us vs 450 us).
+- ``"qr"``: CasADi's sparse QR, symbolically analysed once per sparsity pattern (after a
+  COLAMD fill-reducing permutation) and cached, called through fixed buffers. QR needs no
+  pivoting, so it is stable on the indefinite, nonsymmetric matrices of games. Measured
+  ~4x faster than SuperLU on a 310-variable game matrix (115 us vs 450 us).
+- ``"dense"``: LAPACK LU (``dgetrf``/``dgetrs``); for small or dense matrices, where
+  sparse QR's fill makes it slow (a 50-variable condensed game: dense Jacobian).
 - ``"superlu"``: ``scipy.sparse.linalg.splu`` (ordering and factorization every call).
+- ``"auto"`` (default): ``"dense"`` when ``n <= DENSE_MAX_N`` or the pattern is over
+  ``DENSE_MIN_DENSITY`` full (and ``n <= 1000``), else ``"qr"``.
 
 A singular or non-finite outcome is retried with ``A + eta I`` along
 :data:`REGULARIZATION_LADDER`.
@@ -24,12 +28,15 @@ from collections import OrderedDict
 
 import casadi as ca
 import numpy as np
+from scipy.linalg.lapack import dgetrf as getrf, dgetrs as getrs
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 #: Relative regularizations tried in turn when a solve fails (times ``max(1, max|A|)``).
 REGULARIZATION_LADDER = (1e-10, 1e-7, 1e-4, 1e-2)
-LINEAR_SOLVERS = ("qr", "superlu")
+LINEAR_SOLVERS = ("auto", "qr", "dense", "superlu")
+DENSE_MAX_N = 100
+DENSE_MIN_DENSITY = 0.2
 _QR_CACHE: OrderedDict = OrderedDict()
 _QR_CACHE_SIZE = 32
 
@@ -90,7 +97,7 @@ def _qr_for(n: int, indptr: np.ndarray, indices: np.ndarray) -> _CasadiQR:
 class NewtonSystem:
     """Assemble and solve ``(diag(r) J + diag(d) + eta I) x = b`` for an MCP of size ``n``."""
 
-    def __init__(self, n: int, eta: float = 0.0, linear_solver: str = "qr"):
+    def __init__(self, n: int, eta: float = 0.0, linear_solver: str = "auto"):
         if linear_solver not in LINEAR_SOLVERS:
             raise ValueError(f"unknown linear_solver {linear_solver!r}; choose one of {LINEAR_SOLVERS}")
         self.n = n
@@ -122,11 +129,17 @@ class NewtonSystem:
             indices = all_rows[order].astype(np.int32)
             indptr = np.concatenate([[0], np.cumsum(np.bincount(all_cols, minlength=n))]).astype(np.int32)
             cols = np.repeat(np.arange(n), np.diff(indptr))
-        self._a_indptr, self._a_indices = indptr, indices
+        self._a_indptr, self._a_indices, self._a_cols = indptr, indices, cols
         diag_pos = np.flatnonzero(indices == cols)
         self._diag = diag_pos[np.argsort(indices[diag_pos])]
         self._indptr, self._indices = j_indptr, j_indices
-        self._qr = _qr_for(n, indptr, indices) if self.linear_solver == "qr" else None
+        kind = self.linear_solver
+        if kind == "auto":
+            dense = n <= DENSE_MAX_N or (indices.size >= DENSE_MIN_DENSITY * n * n and n <= 1000)
+            kind = "dense" if dense else "qr"
+        self.kind = kind
+        self._qr = _qr_for(n, indptr, indices) if kind == "qr" else None
+        self._dense_index = (indices, cols) if kind == "dense" else None
 
     def assemble(self, jac, z: np.ndarray, row_scale: np.ndarray | None = None,
                  diag: np.ndarray | None = None) -> np.ndarray:
@@ -164,6 +177,10 @@ class NewtonSystem:
             data[self._diag] += self.eta
         return data
 
+    def transpose_times(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``A' v`` for ``A`` with nonzeros ``data`` (from :meth:`assemble`), without building ``A``."""
+        return np.bincount(self._a_cols, data * v[self._a_indices], minlength=self.n)
+
     def matrix(self, data: np.ndarray) -> sp.csc_matrix:
         """The CSC matrix with nonzeros ``data`` (from :meth:`assemble`)."""
         return sp.csc_matrix((data, self._a_indices, self._a_indptr), shape=(self.n, self.n))
@@ -173,6 +190,17 @@ class NewtonSystem:
             with np.errstate(all="ignore"):
                 x, res = self._qr(data, b)
             if not res <= 1e-6 * (1.0 + np.max(np.abs(b), initial=0.0)):
+                return None
+        elif self._dense_index is not None:
+            A = np.zeros((self.n, self.n))
+            A[self._dense_index] = data
+            lu, piv, info = getrf(A, overwrite_a=False)
+            if info != 0:  # info > 0: exactly singular
+                return None
+            x, info = getrs(lu, piv, b)
+            with np.errstate(all="ignore"):
+                res = np.max(np.abs(A @ x - b), initial=0.0)
+            if info != 0 or not res <= 1e-6 * (1.0 + np.max(np.abs(b), initial=0.0)):
                 return None
         else:
             try:

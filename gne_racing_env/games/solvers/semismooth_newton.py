@@ -33,10 +33,9 @@ _KINK = 1.0 - 1.0 / np.sqrt(2.0)  # generalized derivative of phi at (0, 0), bot
 def _phi(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``phi(a, b)`` and its partial derivatives (an element of the generalized gradient)."""
     r = np.hypot(a, b)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        pa = np.where(r > 0, 1.0 - a / r, _KINK)
-        pb = np.where(r > 0, 1.0 - b / r, _KINK)
-    return a + b - r, pa, pb
+    pos = r > 0
+    rs = np.where(pos, r, 1.0)
+    return a + b - r, np.where(pos, 1.0 - a / rs, _KINK), np.where(pos, 1.0 - b / rs, _KINK)
 
 
 class FischerBurmeister:
@@ -58,14 +57,17 @@ class FischerBurmeister:
         i = self.free
         Phi[i] = F[i]
         i = self.lower
-        Phi[i], da[i], db[i] = _phi(z[i] - self.lb[i], F[i])
+        if i.size:
+            Phi[i], da[i], db[i] = _phi(z[i] - self.lb[i], F[i])
         i = self.upper
-        v, pa, pb = _phi(self.ub[i] - z[i], -F[i])
-        Phi[i], da[i], db[i] = -v, pa, pb
+        if i.size:
+            v, pa, pb = _phi(self.ub[i] - z[i], -F[i])
+            Phi[i], da[i], db[i] = -v, pa, pb
         i = self.box
-        c, ca_, cb = _phi(self.ub[i] - z[i], -F[i])
-        v, pa, pb = _phi(z[i] - self.lb[i], -c)
-        Phi[i], da[i], db[i] = v, pa + pb * ca_, pb * cb
+        if i.size:
+            c, ca_, cb = _phi(self.ub[i] - z[i], -F[i])
+            v, pa, pb = _phi(z[i] - self.lb[i], -c)
+            Phi[i], da[i], db[i] = v, pa + pb * ca_, pb * cb
         return Phi, da, db
 
 
@@ -85,7 +87,7 @@ def semismooth_newton(
     power: float = 2.1,
     min_step: float = 1e-10,
     regularization: float = 0.0,
-    linear_solver: str = "qr",
+    linear_solver: str = "auto",
     patience: int = 30,
     verbose: bool = False,
     limits: Limits | None = None,
@@ -95,9 +97,10 @@ def semismooth_newton(
     ``fun(z)`` returns ``F(z)``, ``jac(z)`` its sparse Jacobian. ``memory``: length of the
     nonmonotone merit history (1 = monotone Armijo); ``armijo``: sufficient-decrease
     constant; ``rho, power``: the descent test; ``min_step``: smallest line-search step;
-    ``regularization``: always-on ``eta`` of the Newton matrix; ``linear_solver``: ``"qr"``
-    or ``"superlu"``; ``patience``: iterations without a 10% improvement of the best natural
-    residual before giving up (``"stalled"``); ``verbose``: print one line per iteration.
+    ``regularization``: always-on ``eta`` of the Newton matrix; ``linear_solver``:
+    ``"auto"``, ``"qr"``, ``"dense"`` or ``"superlu"`` (see :mod:`.linalg`); ``patience``:
+    iterations without a 10% improvement of the best natural residual before giving up
+    (``"stalled"``); ``verbose``: print one line per iteration.
     A solved ``z`` lies within its bounds exactly.
     """
     if limits is None:  # called directly, not through solve_mcp
@@ -141,13 +144,12 @@ def semismooth_newton(
             return result("stalled", z, F, f"natural residual not below {best:.3g} for {patience} iterations")
         since_best += 1
         data = system.assemble(jac, z, row_scale=db, diag=da)
-        H = system.matrix(data)
-        grad = H.T @ Phi
+        grad = system.transpose_times(data, Phi)
         if not np.any(grad):
             return result("stalled", z, F, "zero merit gradient: a stationary point of 0.5||Phi||^2, not a solution")
         d, kind = system.solve(data, -Phi), "newton"
         if d is None or grad @ d > -rho * np.linalg.norm(d) ** power:
-            d, kind = _levenberg_marquardt(H, Phi, grad, psi), "levenberg-marquardt"
+            d, kind = _levenberg_marquardt(system.matrix(data), Phi, grad, psi), "levenberg-marquardt"
             if d is None or grad @ d > -rho * np.linalg.norm(d) ** power:
                 d, kind = -grad, "steepest descent"
         slope = float(grad @ d)
