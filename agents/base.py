@@ -34,6 +34,13 @@ from gne_racing_env.racing.track import Track, make_track
 
 #: How far inside the lane bound (m) a state beyond it is projected.
 PROJECTION_MARGIN = 1e-3
+#: Collision distance (m, between car centres) of the closed-loop agents' games. The paper's
+#: 0.4 m (two 0.2 m discs) does not cover the 0.37 x 0.195 m car boxes (half-diagonal 0.209 m,
+#: so angled boxes touch at up to 0.418 m), and the agents' one-sub-step prediction drifts from
+#: the 10-sub-step simulation by about 1 cm per step: with 0.4 m, 8 of 40 normalized 4 s races
+#: (seed 1) ended in box contact at centre distances of 0.39 m; 0.45 m keeps the boxes apart.
+#: Open-loop studies of the game itself (the sweeps) keep the paper's 0.4 m.
+CLOSED_LOOP_D_SAFE = 0.45
 
 
 @dataclass

@@ -26,7 +26,7 @@ from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import MPCAgent, Plan, as_track
+from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track
 from .gne_mpc import GNEMPCAgent
 
 
@@ -100,7 +100,7 @@ class BlindMPCAgent(_BestResponseAgent):
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = 0.4, game: RacingGame | None = None):
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, game: RacingGame | None = None):
         super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
         self.planner = BestResponseMPC(self.game, agent_id)
 
@@ -127,7 +127,7 @@ class IBRAgent(_BestResponseAgent):
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = 0.4, max_iterations: int = 5,
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, max_iterations: int = 5,
                  tol: float = 1e-3, game: RacingGame | None = None):
         super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:

@@ -14,7 +14,7 @@ from gne_racing_env.racing.game import RacingGame, RacingSolution
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import MPCAgent, Plan, as_track
+from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track
 
 
 class GNEMPCAgent(MPCAgent):
@@ -28,7 +28,8 @@ class GNEMPCAgent(MPCAgent):
         agent_id: own car, ``car_0`` .. ``car_{n-1}``.
         track: a :class:`Track` or a built-in track name.
         alpha: own factor / opponents' factor, finite and > 0.
-        n_cars, vehicle_params, horizon, dt, beta, d_safe: the game (see :class:`RacingGame`);
+        n_cars, vehicle_params, horizon, dt, beta, d_safe: the game (see :class:`RacingGame`;
+            ``d_safe`` defaults to :data:`~.base.CLOSED_LOOP_D_SAFE`, not the paper's 0.4 m);
             ``vehicle_params`` is what the agent believes about every car.
         tol: MCP natural-residual tolerance; time_limit: wall seconds per solve attempt.
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
@@ -37,7 +38,7 @@ class GNEMPCAgent(MPCAgent):
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = 0.4, tol: float = 1e-6,
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, tol: float = 1e-6,
                  time_limit: float = 0.5, game: RacingGame | None = None):
         if game is None:
             game = RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
