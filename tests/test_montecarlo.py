@@ -65,3 +65,11 @@ def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
     assert main(argv + ["--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert text in err.lower() and "\n" not in err and "Traceback" not in err
+
+
+def test_ray_backend_gives_the_local_results(study, tmp_path):
+    pytest.importorskip("ray")
+    small = StudyConfig(runs=2, seed=7, steps=4)  # the first two starts of CONFIG's seed
+    on_ray = run_study(small, tmp_path, workers=2, backend="ray", progress=False)
+    local, _, _ = study
+    assert on_ray["races"] == local["races"][:2]
