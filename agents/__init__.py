@@ -3,9 +3,9 @@
 Every agent maps the cars' 6-states ``{car: [v, e_psi, s, e_y, X, Y]}`` to its own input
 ``[a, delta]`` with ``act(states)``, and exposes ``stats`` and ``last_plan``.
 """
-from .base import MPCAgent, Plan, SolveStats
+from .base import CLOSED_LOOP_D_SAFE, CLOSED_LOOP_LANE_MARGIN, MPCAgent, Plan, SolveStats, closed_loop_game
 from .baselines import BestResponseMPC, BlindMPCAgent, IBRAgent, NormalizedAgent
 from .gne_mpc import GNEMPCAgent
 
-__all__ = ["BestResponseMPC", "BlindMPCAgent", "GNEMPCAgent", "IBRAgent", "MPCAgent", "NormalizedAgent", "Plan",
-           "SolveStats"]
+__all__ = ["BestResponseMPC", "BlindMPCAgent", "CLOSED_LOOP_D_SAFE", "CLOSED_LOOP_LANE_MARGIN", "GNEMPCAgent",
+           "IBRAgent", "MPCAgent", "NormalizedAgent", "Plan", "SolveStats", "closed_loop_game"]

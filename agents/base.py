@@ -5,8 +5,9 @@ An agent sees every car's 6-state ``[v, e_psi, s, e_y, X, Y]`` (a dict keyed ``c
 (m/s^2, rad). Subclasses implement :meth:`MPCAgent._plan`; this class does the rest:
 
 1. Start checks. ``"off_track"``: the agent's own centre is off the track (``|e_y| >
-   half_width``); ``"contact"``: two cars' centres are closer than ``d_safe``, so the
-   collision rows are violated already. Neither is a solver failure: the agent does not
+   half_width``); ``"contact"``: two car bodies touch (:func:`cars_in_contact`). Cars
+   closer than ``d_safe`` but not touching are planned as usual (the collision rows start
+   at the next step). Neither status is a solver failure: the agent does not
    plan, records the status and returns the safe action. A car between the lane bound of
    the prediction model (``half_width - width/2``) and the track edge, or an opponent off
    the track, is planned from its state projected onto that bound (``e_y`` clipped): the
@@ -23,12 +24,12 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections import Counter
 from dataclasses import dataclass, field
-from itertools import combinations
 
 import numpy as np
 
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.horizon import CarHorizon
+from gne_racing_env.racing.scenarios import cars_in_contact
 from gne_racing_env.racing.track import Track, make_track
 
 
@@ -41,6 +42,11 @@ PROJECTION_MARGIN = 1e-3
 #: (seed 1) ended in box contact at centre distances of 0.39 m; 0.45 m keeps the boxes apart.
 #: Open-loop studies of the game itself (the sweeps) keep the paper's 0.4 m.
 CLOSED_LOOP_D_SAFE = 0.45
+#: Clearance (m) the closed-loop agents' predicted bodies keep from the track edges. The
+#: prediction (one RK4 sub-step, curvature blended at segment joins) drifts from the simulation
+#: by about 1 cm per step: with no margin, 11 of 40 normalized 6 s races (seed 1) ended with the
+#: ego's body corner just past the edge (e.g. 0.8 mm out, leaving a curve at the edge).
+CLOSED_LOOP_LANE_MARGIN = 0.03
 
 
 @dataclass
@@ -79,6 +85,14 @@ class Plan:
 def as_track(track: Track | str) -> Track:
     """A :class:`Track` given as one or by built-in name."""
     return make_track(track) if isinstance(track, str) else track
+
+
+def closed_loop_game(track: Track | str, n_cars: int = 2, vehicle_params=None, horizon: int = 10, dt: float = 0.1,
+                     beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE) -> RacingGame:
+    """The racing game as the closed-loop agents play it: the paper's game, with the collision
+    distance ``d_safe`` and the edge clearance :data:`CLOSED_LOOP_LANE_MARGIN` of this module."""
+    return RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
+                      vehicle_params=vehicle_params, lane_margin=CLOSED_LOOP_LANE_MARGIN)
 
 
 class MPCAgent(ABC):
@@ -139,9 +153,8 @@ class MPCAgent(ABC):
         """``"off_track"``, ``"contact"`` or ``"ok"`` for unwrapped states ``x`` (see module docstring)."""
         if abs(x[self.agent_id][3]) > self.game.track.half_width:
             return "off_track"
-        for a, b in combinations(self.game.players, 2):
-            if np.hypot(*(x[a][4:6] - x[b][4:6])) < self.game.d_safe:
-                return "contact"
+        if cars_in_contact(self.game.track, x, list(self.game.vehicle_params)):
+            return "contact"
         return "ok"
 
     def project(self, x: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

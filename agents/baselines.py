@@ -26,7 +26,7 @@ from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track
+from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track, closed_loop_game
 from .gne_mpc import GNEMPCAgent
 
 
@@ -79,8 +79,7 @@ class _BestResponseAgent(MPCAgent):
 
     def __init__(self, agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game):
         if game is None:
-            game = RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
-                              vehicle_params=vehicle_params)
+            game = closed_loop_game(track, n_cars, vehicle_params, horizon, dt, beta, d_safe)
         super().__init__(agent_id, game)
         self._previous: dict[str, np.ndarray] = {}
 

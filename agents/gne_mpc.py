@@ -14,7 +14,7 @@ from gne_racing_env.racing.game import RacingGame, RacingSolution
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track
+from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track, closed_loop_game
 
 
 class GNEMPCAgent(MPCAgent):
@@ -41,8 +41,7 @@ class GNEMPCAgent(MPCAgent):
                  dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, tol: float = 1e-6,
                  time_limit: float = 0.5, game: RacingGame | None = None):
         if game is None:
-            game = RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
-                              vehicle_params=vehicle_params)
+            game = closed_loop_game(track, n_cars, vehicle_params, horizon, dt, beta, d_safe)
         super().__init__(agent_id, game)
         self.alpha = alpha
         self.tol, self.time_limit = float(tol), float(time_limit)

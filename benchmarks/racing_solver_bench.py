@@ -17,8 +17,11 @@ resampled too and counted (a GNE-MPC agent reports them as ``"contact"``). For e
   from the constant-speed lane-keeping rollouts, no NLP.
 
 Solved = MCP natural residual <= ``--tol``; certified = ``RacingGame.verify`` (best
-responses by IPOPT, local) finds no gap. Prints a markdown table (times in ms). Targets:
->= 99 % solved, warm median < 5 ms, cold median < 30 ms.
+responses by IPOPT, local) finds no gap. Prints a markdown table (times in ms): the solve
+time (``solve_time``: the cold start's NLP and the MCP solves), the wall and CPU time of the
+whole call (``time.perf_counter`` / ``time.process_time``; for warm starts including the shift;
+CPU time is the fairer number on a shared machine), and MCP iterations. Targets: >= 99 % solved, warm median
+< 5 ms, cold median < 30 ms.
 
     python benchmarks/racing_solver_bench.py [--instances 300] [--quick] [--seed 0] [--alpha 1]
 """
@@ -35,13 +38,27 @@ from gne_racing_env.racing.scenarios import sample_reliability_start
 from gne_racing_env.racing.track import make_track
 
 
+def _timed(solve, *args, **kwargs):
+    """``(result, wall seconds, CPU seconds)`` of one call."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = solve(*args, **kwargs)
+    return result, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def _record(sol, wall, cpu, certified=None):
+    """One table entry: solved, solve s, call wall s, call CPU s, certified (or None), MCP iterations."""
+    return (sol.converged, sol.solve_time, wall, cpu, certified, sol.iterations)
+
+
 def _row(name, records, baseline_median=None):
     solved = np.array([r[0] for r in records], dtype=bool)
-    t = np.array([r[1] for r in records]) * 1e3
-    cert = [r[2] for r in records if r[2] is not None]
+    t, wall, cpu = (np.array([r[i] for r in records]) * 1e3 for i in (1, 2, 3))
+    cert = [r[4] for r in records if r[4] is not None]
+    iters = np.array([r[5] for r in records])
     ratio = f"{np.median(t) / baseline_median:.2f}" if baseline_median else "1.00"
     return (f"| {name} | {len(records)} | {100 * solved.mean():.1f} % | {np.median(t):.1f} | "
-            f"{np.percentile(t, 95):.1f} | {t.max():.1f} | "
+            f"{np.percentile(t, 95):.1f} | {t.max():.1f} | {np.median(wall):.1f} | {np.median(cpu):.1f} | {np.percentile(cpu, 95):.1f} | "
+            f"{np.median(iters):.0f} | "
             f"{(100 * np.mean(cert)) if cert else float('nan'):.1f} % | {ratio} |")
 
 
@@ -73,33 +90,34 @@ def main(argv=None) -> int:
         while np.hypot(*(start["car_0"][4:6] - start["car_1"][4:6])) < game.d_safe:
             overlapping += 1
             start = sample_reliability_start(track, rng)
-        cold = game.solve(start, **opts)
+        cold, wall, cpu = _timed(game.solve, start, **opts)
         ok_cert = game.verify(cold).is_equilibrium if (certify and cold.converged) else None
-        rows["cold"].append((cold.converged, cold.solve_time, ok_cert if cold.converged else (False if certify else None)))
-        lane = game.solve(start, initial_guess=game.lane_keeping_start(start), **opts)
-        rows["MCP alone (lane-keeping start)"].append((lane.converged, lane.solve_time, None))
+        rows["cold"].append(_record(cold, wall, cpu, ok_cert if cold.converged else (False if certify else None)))
+        lane, wall, cpu = _timed(lambda: game.solve(start, initial_guess=game.lane_keeping_start(start), **opts))
+        rows["MCP alone (lane-keeping start)"].append(_record(lane, wall, cpu))
         if not lane.converged:
             failures.append((i, "lane-keeping", lane.status, lane.residual))
         if not cold.converged:
             failures.append((i, "cold", cold.status, cold.residual))
             continue
         nxt = {c: game.cars[c].vehicle.step(start[c], cold.inputs[c][0]) for c in game.players}
-        warm = game.solve(nxt, initial_guess=game.shift(cold, nxt), **opts)
+        warm, wall, cpu = _timed(lambda: game.solve(nxt, initial_guess=game.shift(cold, nxt), **opts))
         ok_cert = game.verify(warm).is_equilibrium if (certify and warm.converged) else None
-        rows["warm"].append((warm.converged, warm.solve_time, ok_cert if warm.converged else (False if certify else None)))
-        retry, spent = warm, warm.solve_time
+        rows["warm"].append(_record(warm, wall, cpu, ok_cert if warm.converged else (False if certify else None)))
+        retry, spent = warm, np.array([warm.solve_time, wall, cpu])
         if not warm.converged:
             failures.append((i, "warm", warm.status, warm.residual))
-            retry = game.solve(nxt, **opts)
-            spent += retry.solve_time
-        rows["warm, cold retry"].append((retry.converged, spent, None))
+            retry, wall, cpu = _timed(game.solve, nxt, **opts)
+            spent += [retry.solve_time, wall, cpu]
+        rows["warm, cold retry"].append((retry.converged, *spent, None, retry.iterations))
 
     base = np.median([r[1] for r in rows["MCP alone (lane-keeping start)"]]) * 1e3
     print(f"\nRacing game on track L: two cars, N = {game.horizon}, {game.gnep.compiled().mcp.n} MCP variables, "
           f"alpha = {args.alpha}, tol = {args.tol:g}, seed {args.seed}; game built in {built:.1f} s; "
           f"{overlapping} starts with centres closer than d_safe = {game.d_safe} m resampled\n")
-    print("| start | instances | solved | median ms | p95 ms | max ms | certified | median / MCP alone |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| start | instances | solved | median ms | p95 ms | max ms | call median ms | call median CPU ms "
+          "| call p95 CPU ms | median iterations | certified | median / MCP alone |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, rec in rows.items():
         if rec:
             print(_row(name, rec, base))

@@ -102,11 +102,13 @@ class RacingGame:
         vehicle_params: one :class:`VehicleParams` for every car, or a sequence of one per
             car (e.g. different top speeds); default ``VehicleParams()``.
         substeps: RK4 sub-steps per step in the prediction model.
+        lane_margin: clearance (m) the predicted car bodies keep from the track edges
+            (default 0: the paper's game; closed-loop agents keep a margin, see :mod:`agents.base`).
     """
 
     def __init__(self, track: Track, n_cars: int = 2, horizon: int = 10, dt: float = 0.1, beta: float = 0.1,
                  d_safe: float = 0.4, vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
-                 substeps: int = 1):
+                 substeps: int = 1, lane_margin: float = 0.0):
         if not isinstance(track, Track):
             raise ValueError(f"track must be a Track, got {type(track).__name__}")
         if isinstance(n_cars, bool) or not isinstance(n_cars, (int, np.integer)) or n_cars < 2:
@@ -118,7 +120,7 @@ class RacingGame:
         self.horizon, self.dt, self.beta, self.d_safe = int(horizon), float(dt), float(beta), float(d_safe)
         self.vehicle_params = _params_per_car(vehicle_params, self.n_cars)
         self.players: tuple[str, ...] = tuple(f"car_{i}" for i in range(self.n_cars))
-        self.cars = {name: CarHorizon(track, p, horizon, dt, substeps)
+        self.cars = {name: CarHorizon(track, p, horizon, dt, substeps, lane_margin)
                      for name, p in zip(self.players, self.vehicle_params)}
         self.pairs = list(combinations(self.players, 2))
         self._potential = None
@@ -244,8 +246,11 @@ class RacingGame:
         h = ca.vertcat(*[car.dynamics(z[name], x0[i]) for i, (name, car) in enumerate(self.cars.items())])
         g = ca.vertcat(*[car.lane_rows(z[name]) for name, car in self.cars.items()], self._shared_rows(z))
         nlp = {"x": c.x_sym, "p": ca.vertcat(*x0, weights), "f": objective, "g": ca.vertcat(h, g)}
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-8,
-                "ipopt.max_iter": 200}
+        # IPOPT only starts the MCP solver, whose Newton steps converge fast from near a solution:
+        # tol 1e-4 and the adaptive barrier update cut its iterations from 16 to 11 (median, L
+        # track) for 1-4 more MCP iterations, ~10-20% less CPU per cold solve
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-4,
+                "ipopt.mu_strategy": "adaptive", "ipopt.max_iter": 200}
         self._potential = {
             "solver": ca.nlpsol("racing_potential", "ipopt", nlp, opts),
             "lbx": np.concatenate([car.lb for car in self.cars.values()]),

@@ -92,14 +92,19 @@ class CarHorizon:
         substeps: RK4 sub-steps per step in the prediction.
     """
 
-    def __init__(self, track: Track, params: VehicleParams, horizon: int = 10, dt: float = 0.1, substeps: int = 1):
+    def __init__(self, track: Track, params: VehicleParams, horizon: int = 10, dt: float = 0.1, substeps: int = 1,
+                 lane_margin: float = 0.0):
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        if not np.isfinite(lane_margin) or lane_margin < 0:
+            raise ValueError(f"lane_margin must be a non-negative number of metres, got {lane_margin!r}")
         self.track, self.params = track, params
+        #: Half width (m) the predicted body must stay within: the track's minus ``lane_margin``.
+        self.half_width = track.half_width - float(lane_margin)
         self.horizon, self.dt = int(horizon), float(dt)
         self.vehicle = Vehicle(track, params, dt=dt, substeps=10)
         self.step = Vehicle(SmoothedTrack(track), params, dt=dt).discrete_dynamics_casadi(substeps)
-        self.e_y_max = track.half_width - params.width / 2  # the lane bound at zero heading error
+        self.e_y_max = self.half_width - params.width / 2  # the lane bound at zero heading error
         if self.e_y_max <= 0:
             raise ValueError(f"a car {params.width} m wide does not fit on a track {track.width} m wide")
         self.size = STAGE_SIZE * self.horizon
@@ -126,7 +131,7 @@ class CarHorizon:
         p, rows = self.params, []
         for stage in self.stages(z):
             along = p.length / 2 * ca.sin(stage[E_PSI])
-            across = p.width / 2 * ca.cos(stage[E_PSI]) - self.track.half_width
+            across = p.width / 2 * ca.cos(stage[E_PSI]) - self.half_width
             rows += [stage[E_Y] + along + across, stage[E_Y] - along + across,
                      -stage[E_Y] + along + across, -stage[E_Y] - along + across]
         return ca.vertcat(*rows)

@@ -34,18 +34,30 @@ def _contact_model(track: Track, sizes: tuple):
     return ContactModel(track, sizes)
 
 
-def start_is_clear(track: Track, states, params=VehicleParams()) -> bool:
-    """True when no two cars touch and every car body is inside the track.
-
-    ``states``: ``{agent: 6-state}`` or a sequence of 6-states; ``params``: one
-    :class:`VehicleParams` for all cars or one per car (their body sizes are used).
-    """
+def _detect(track: Track, states, params):
+    """``(6-state rows, car-car contacts, boundary touches)`` of the car bodies (pymunk boxes)."""
     rows = np.array(list(states.values()) if isinstance(states, dict) else states, dtype=float)
     per_car = params if isinstance(params, (list, tuple)) else [params] * len(rows)
     model = _contact_model(track, tuple((p.length, p.width) for p in per_car))
     psi = track.heading(rows[:, 2]) + rows[:, 1]
     model.set_poses(rows[:, 4], rows[:, 5], psi)
     contacts, touches = model.detect(range(len(rows)))
+    return rows, contacts, touches
+
+
+def cars_in_contact(track: Track, states, params=VehicleParams()) -> bool:
+    """True when two car bodies (oriented ``length x width`` boxes) touch; arguments as
+    :func:`start_is_clear`."""
+    return bool(_detect(track, states, params)[1])
+
+
+def start_is_clear(track: Track, states, params=VehicleParams()) -> bool:
+    """True when no two cars touch and every car body is inside the track.
+
+    ``states``: ``{agent: 6-state}`` or a sequence of 6-states; ``params``: one
+    :class:`VehicleParams` for all cars or one per car (their body sizes are used).
+    """
+    rows, contacts, touches = _detect(track, states, params)
     return not contacts and not touches.any() and bool(np.all(np.abs(rows[:, 3]) < track.half_width))
 
 
