@@ -17,10 +17,13 @@ Non-normalized factors are fed to nashopt through the identity
 ``grad J_i + a_i sigma grad s = 0  <=>  grad (J_i / a_i) + sigma grad s = 0``: the GNE with
 factors ``a`` is the variational GNE of the game with costs ``J_i / a_i``.
 
-Timing: wall time of the solve only, one thread (BLAS/XLA threads pinned to 1 below);
-nashopt's JAX compilation (``stats.jax_jit_time``) is excluded from its time. "solved":
+Timing: the solve only, one thread (BLAS/XLA threads pinned to 1 below), as CPU time of
+the process (``time.process_time``: robust to other load on the machine) and wall time;
+nashopt's JAX compilation (``stats.jax_jit_time``, wall, ~1 s per solve) is excluded: from
+its wall time exactly, from its CPU time in proportion (an estimate). Our solver runs all its
+timings before JAX is imported. "solved":
 our natural residual ``<= 1e-6``; nashopt's KKT residual (Fischer–Burmeister) inf-norm
-``<= 1e-6``. The time ratio is against our default (``auto``) solver on the same problem
+``<= 1e-6``. The time ratios (CPU, wall) are against our default (``auto``) solver on the same problem
 (for nashopt's lane-change subset: on the same starts). Below the table: the max-abs
 difference of ``x`` between the two solvers (lane change: the median over starts both
 solved) and the starts each of our methods left unsolved.
@@ -120,22 +123,27 @@ def receding_horizon(game: GNEP, start: np.ndarray, steps: int) -> list[tuple]:
             state[4 * i + 2:4 * i + 4] = vel + DT * u0
         shifted = replace(sol, x={n: np.concatenate([u[2:], u[-2:]]) for n, u in sol.x.items()},
                           sigma=np.concatenate([sol.sigma[1:], sol.sigma[-1:]]))
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sol = game.solve(params={"s": state}, initial_guess=shifted, tol=1e-8)
-        rows.append((time.perf_counter() - t, bool(sol.converged and sol.residual <= TOL), sol.residual, sol))
+        rows.append((time.perf_counter() - t, time.process_time() - c, bool(sol.converged and sol.residual <= TOL),
+                     sol.residual, sol))
     return rows
 
 
 # ----------------------------------------------------------------------------- problems
 def example_problems():
-    """(name, our game, our factors, nashopt builder) for the paper's examples."""
-    import jax.numpy as jnp
+    """(name, our game, our factors, nashopt builder, x to compare) for the paper's examples.
+    JAX is imported by the builders only (our timings run before it is loaded)."""
 
     def fac_nash():  # Example 1 at factors (1, 3): costs divided by the factors
+        import jax.numpy as jnp
+
         return dict(sizes=[1, 1], f=[lambda x: (x[0] - 1) ** 2 / 1.0, lambda x: (x[1] - 0.5) ** 2 / 3.0],
                     g=lambda x: jnp.array([x[0] + x[1] - 1.0]), ng=1)
 
     def cars_nash():  # decisions v_i (x_i = x_i(0) + v_i), factors (1, 1, 3)
+        import jax.numpy as jnp
+
         x0 = (0.0, 0.5, 0.75)
         pos = lambda v, i: x0[i] + v[i]
         return dict(sizes=[1, 1, 1],
@@ -145,6 +153,8 @@ def example_problems():
                     g=lambda v: jnp.array([pos(v, 1) - pos(v, 2)]), ng=1)
 
     def harker_nash():
+        import jax.numpy as jnp
+
         return dict(sizes=[1, 1], f=[lambda x: x[0] ** 2 + 8 / 3 * x[0] * x[1] - 34 * x[0],
                                      lambda x: x[1] ** 2 + 5 / 4 * x[0] * x[1] - 24.25 * x[1]],
                     g=lambda x: jnp.array([x[0] + x[1] - 15.0]), ng=1, lb=np.zeros(2), ub=np.full(2, 10.0))
@@ -161,10 +171,11 @@ def example_problems():
 
 
 def solve_ours(game, factors, params, method: str = "auto"):
-    """One cold solve: time (s), solved flag, residual, the Solution."""
-    t = time.perf_counter()
+    """One cold solve: wall and CPU time (s), solved flag, residual, the Solution."""
+    t, c = time.perf_counter(), time.process_time()
     sol = game.solve(factors=factors, params=params, tol=1e-8, method=method)
-    return time.perf_counter() - t, bool(sol.converged and sol.residual <= TOL), sol.residual, sol
+    return (time.perf_counter() - t, time.process_time() - c, bool(sol.converged and sol.residual <= TOL),
+            sol.residual, sol)
 
 
 def solve_nashopt(spec: dict):
@@ -174,23 +185,30 @@ def solve_nashopt(spec: dict):
     spec = dict(spec)
     with contextlib.redirect_stdout(io.StringIO()):
         gnep = NashGNEP(spec.pop("sizes"), spec.pop("f"), variational=True, **spec)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sol = gnep.solve(verbose=0)
-        wall = time.perf_counter() - t
-    solve_time = wall - sol.stats.jax_jit_time
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+    # JAX compiles inside every solve (~1 s, most of it): its wall time is known, its CPU time
+    # is not, so the CPU time is scaled by the share of wall time that is not compilation
+    solve_share = max(wall - sol.stats.jax_jit_time, 0.0) / wall
     residual = float(np.max(np.abs(sol.res))) if np.size(sol.res) else 0.0
-    return solve_time, residual <= TOL, residual, np.asarray(sol.x)
+    return wall * solve_share, cpu * solve_share, residual <= TOL, residual, np.asarray(sol.x)
 
 
 # ----------------------------------------------------------------------------- table
 def summarize(solver, problem, rows, baseline=None):
-    times = np.array([r[0] for r in rows])
-    solved = np.array([r[1] for r in rows])
-    res = np.array([r[2] for r in rows])
+    """A table row; ``baseline``: the ``(cpu, wall)`` medians (ms) the ratios are taken against."""
+    wall = 1e3 * np.array([r[0] for r in rows])
+    cpu = 1e3 * np.array([r[1] for r in rows])
+    solved = np.array([r[2] for r in rows])
+    res = np.array([r[3] for r in rows])
     rec = {"solver": solver, "problem": problem, "solved": f"{solved.sum()}/{solved.size}",
-           "median_ms": 1e3 * np.median(times), "p95_ms": 1e3 * np.percentile(times, 95),
+           "cpu_ms": float(np.median(cpu)), "cpu_p95_ms": float(np.percentile(cpu, 95)),
+           "wall_ms": float(np.median(wall)), "wall_p95_ms": float(np.percentile(wall, 95)),
            "median_residual": float(np.median(res))}
-    rec["ratio"] = rec["median_ms"] / baseline if baseline else 1.0
+    rec["medians"] = (rec["cpu_ms"], rec["wall_ms"])
+    base = baseline or rec["medians"]
+    rec["cpu_ratio"], rec["wall_ratio"] = rec["cpu_ms"] / base[0], rec["wall_ms"] / base[1]
     return rec
 
 
@@ -210,31 +228,37 @@ def main(argv=None) -> int:
         raise SystemExit("--instances, --loops and --steps must be >= 1 and --nashopt-instances >= 0")
     n_nash = min(args.nashopt_instances, args.instances)
 
+    # our solver first, before JAX is imported: its thread pools must not share the timings
     table, agreements = [], {}
-    for name, game, factors, nash_spec, ours_x in example_problems():
+    examples = example_problems()
+    ours_examples = []
+    for name, game, factors, _, _ in examples:
         game.solve(factors=factors)  # build once, outside the timing
-        ours = [solve_ours(game, factors, None) for _ in range(20)]
-        base = summarize("ours", name, ours)
-        nash = [solve_nashopt(nash_spec()) for _ in range(6)][1:]  # the first call warms JAX up
-        table += [base, summarize("nashopt", name, nash, base["median_ms"])]
-        agreements[name] = float(np.max(np.abs(ours_x(ours[0][3]) - nash[0][3])))
+        ours_examples.append([solve_ours(game, factors, None) for _ in range(20)])
 
     game = lane_change_game()
     instances = lane_change_instances(args.instances, args.seed)
     game.solve(params={"s": instances[0]})  # build (and compile) once, outside the timing
     problem = f"lane change N={N} ({args.instances} starts)"
-    failures = {}
+    lane_rows, failures = [], {}
     for method in METHODS:
         rows = [solve_ours(game, None, {"s": s}, method=method) for s in instances]
         label = "ours" if method == "auto" else f"ours ({method})"
-        table.append(summarize(label, problem, rows, None if method == "auto" else base["median_ms"]))
-        if method == "auto":
-            ours, base = rows, table[-1]
-        failures[label] = [(k, r[3].status) for k, r in enumerate(rows) if not r[1]]
+        lane_rows.append((label, rows))
+        failures[label] = [(k, r[4].status) for k, r in enumerate(rows) if not r[2]]
+    ours = lane_rows[0][1]
     n_loop = min(args.instances, args.loops)
     warm = [row for s in instances[:n_loop] for row in receding_horizon(game, s, args.steps)]
+
+    for (name, _, _, nash_spec, ours_x), mine in zip(examples, ours_examples):
+        base = summarize("ours", name, mine)
+        nash = [solve_nashopt(nash_spec()) for _ in range(6)][1:]  # the first call warms JAX up
+        table += [base, summarize("nashopt", name, nash, base["medians"])]
+        agreements[name] = float(np.max(np.abs(ours_x(mine[0][4]) - nash[0][4])))
+    base = summarize("ours", problem, ours)
+    table += [base] + [summarize(label, problem, rows, base["medians"]) for label, rows in lane_rows[1:]]
     table.append(summarize("ours (warm start)", f"lane change N={N}, receding horizon "
-                           f"({n_loop} starts x {args.steps} steps)", warm, base["median_ms"]))
+                           f"({n_loop} starts x {args.steps} steps)", warm, base["medians"]))
     if n_nash:
         import jax.numpy as jnp
 
@@ -247,27 +271,29 @@ def main(argv=None) -> int:
                    lambda x, s_j=s_j: lane_change_terms(x[:2 * N], x[2 * N:], s_j)[0][1]],
                 g=lambda x, s_j=s_j: lane_change_terms(x[:2 * N], x[2 * N:], s_j)[1], ng=N,
                 lb=np.full(4 * N, -U_MAX), ub=np.full(4 * N, U_MAX))))
-        same = 1e3 * np.median([o[0] for o in ours[:n_nash]])  # ours on the same starts
+        same = summarize("ours", "", ours[:n_nash])["medians"]  # ours on the same starts
         table.append(summarize("nashopt", f"lane change N={N} (first {n_nash} starts)", nash, same))
-        both = [np.max(np.abs(np.concatenate(list(o[3].x.values())) - n[3]))
-                for o, n in zip(ours, nash) if o[1] and n[1]]
+        both = [np.max(np.abs(np.concatenate(list(o[4].x.values())) - n[4]))
+                for o, n in zip(ours, nash) if o[2] and n[2]]
         agreements[problem] = float(np.median(both)) if both else float("nan")
 
-    print("| solver | problem | solved | median ms | p95 ms | median residual | time ratio vs ours |")
-    print("|---|---|---|---|---|---|---|")
+    print("| solver | problem | solved | CPU median ms | CPU p95 ms | wall median ms | wall p95 ms "
+          "| median residual | CPU ratio vs ours | wall ratio vs ours |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in table:
-        print(f"| {r['solver']} | {r['problem']} | {r['solved']} | {r['median_ms']:.3f} | {r['p95_ms']:.3f} | "
-              f"{r['median_residual']:.1e} | {r['ratio']:.1f} |")
+        print(f"| {r['solver']} | {r['problem']} | {r['solved']} | {r['cpu_ms']:.3f} | {r['cpu_p95_ms']:.3f} | "
+              f"{r['wall_ms']:.3f} | {r['wall_p95_ms']:.3f} | {r['median_residual']:.1e} | "
+              f"{r['cpu_ratio']:.1f} | {r['wall_ratio']:.1f} |")
     print()
     for name, d in agreements.items():
         print(f"- {name}: max |x_ours - x_nashopt| = {d:.1e}")
     for label, failed in failures.items():
         if failed:
             print(f"- {label}, lane change: unsolved starts (index, status) {failed}")
-    iters = [o[3].iterations for o in ours]
+    iters = [o[4].iterations for o in ours]
     print(f"- lane change, ours: median {np.median(iters):.0f} iterations, "
-          f"{sum(o[3].method.endswith('semismooth_newton') for o in ours)}/{len(ours)} finished by the Newton polish; "
-          f"warm-started closed loop: median {np.median([w[3].iterations for w in warm]):.0f} iterations")
+          f"{sum(o[4].method.endswith('semismooth_newton') for o in ours)}/{len(ours)} finished by the Newton polish; "
+          f"warm-started closed loop: median {np.median([w[4].iterations for w in warm]):.0f} iterations")
     return 0
 
 

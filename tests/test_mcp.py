@@ -145,3 +145,20 @@ def test_jit_compiled_functions_agree_and_are_cached(tmp_path, monkeypatch):
     facchinei("fac_jit", jit=True)
     assert len(list(tmp_path.glob("fac_jit_*.so"))) == 1  # reused, not recompiled
 
+
+
+def test_default_jit_policy_compiles_mid_sized_sx_functions_only():
+    """``jit=None`` compiles SX functions within ``JIT_INSTRUCTIONS`` (and only with a compiler)."""
+    import gne_racing_env.games.mcp as mcp_module
+
+    x = ca.SX.sym("x", 60)
+    tiny = ca.Function("tiny", [x], [ca.sumsqr(x)])
+    mid = ca.Function("mid", [x], [ca.vertcat(*[ca.sin(x[i] * x[j]) for i in range(60) for j in range(i, 60)])])
+    lo, hi = mcp_module.JIT_INSTRUCTIONS
+    assert tiny.n_instructions() < lo <= mid.n_instructions() <= hi
+    assert not mcp_module.jit_pays([tiny])
+    assert mcp_module.jit_pays([mid]) == compiler_available()
+    assert not mcp_module.jit_pays([mid] * (hi // mid.n_instructions() + 1))  # too big to compile quickly
+    X = ca.MX.sym("X", 60)
+    assert not mcp_module.jit_pays([ca.Function("mx", [X], [ca.sin(X)])])
+    assert not facchinei().compiled  # Example 1's few instructions stay in CasADi's virtual machine

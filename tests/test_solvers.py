@@ -160,3 +160,20 @@ def test_interacting_game_warm_start_from_a_nearby_solution(game):
         warm = game.mcp.solve(nearby, sol.z, warm_start=True)
         _check_game_solution(game, nearby, warm, 1e-8)
         assert warm.iterations <= 5
+
+
+@pytest.mark.parametrize("linear_solver", ["qr", "dense"])
+def test_results_depend_only_on_the_inputs(game, linear_solver):
+    """Solving A, then B, then A again gives A's result bit for bit: nothing a solve leaves
+    behind (cached pattern analyses and QR buffers, compiled functions, parameter buffers)
+    changes the numbers of the next."""
+    rng = np.random.default_rng(21)
+    theta_a, theta_b = game.sample_theta(rng, "head_on"), game.sample_theta(rng, "lane_change")
+    opts = dict(ip_linear_solver=linear_solver, newton_linear_solver=linear_solver)
+    first = game.mcp.solve(theta_a, game.rollout_guess(theta_a), **opts)
+    other = game.mcp.solve(theta_b, game.rollout_guess(theta_b), **opts)
+    again = game.mcp.solve(theta_a, game.rollout_guess(theta_a), **opts)
+    assert first.converged and other.converged and np.max(np.abs(first.z - other.z)) > 0.1
+    np.testing.assert_array_equal(again.z, first.z)
+    assert (again.status, again.iterations, again.residual, again.method) == \
+        (first.status, first.iterations, first.residual, first.method)

@@ -8,7 +8,8 @@ Find ``z`` with ``lb <= z <= ub`` such that, for every component ``j``,
 diagonal always included) and ``dF/dtheta`` ONCE from CasADi expressions, as CasADi
 ``Function`` s called through preallocated buffers (one call plus an array copy per
 evaluation). Changing ``theta`` never rebuilds or recompiles anything. Optionally the
-functions are compiled to C (``jit``), cached on disk by a hash of the generated source.
+functions are compiled to C (``jit``; by default when that pays), cached on disk by a hash
+of the generated source.
 
 Example (PATH's 4x4 LCP)::
 
@@ -104,6 +105,21 @@ def compile_functions(functions: list[ca.Function], name: str, flags: tuple[str,
     return [ca.external(f.name(), str(lib)) for f in functions]
 
 
+#: ``jit=None`` compiles when ``F`` and ``dF/dz`` together have this many CasADi instructions
+#: (lower, upper): below, compiling saves microseconds per solve for a gcc start; above,
+#: the one-time compile grows past a few seconds (~0.25 ms per instruction at ``-O1``).
+JIT_INSTRUCTIONS = (2_000, 25_000)
+
+
+def jit_pays(functions: list[ca.Function]) -> bool:
+    """Whether ``jit=None`` compiles ``functions``: SX functions with a total instruction count
+    within :data:`JIT_INSTRUCTIONS`, and a C compiler on ``PATH``."""
+    if not all(f.is_a("SXFunction") for f in functions):
+        return False
+    total = sum(f.n_instructions() for f in functions)
+    return JIT_INSTRUCTIONS[0] <= total <= JIT_INSTRUCTIONS[1] and compiler_available()
+
+
 class ParametricMCP:
     """Box MCP ``lb <= z <= ub ⟂ F(z; theta)`` built once from CasADi expressions.
 
@@ -113,12 +129,14 @@ class ParametricMCP:
     theta : symbolic parameter column (``n_theta`` entries) or ``None``.
     lb, ub : bounds (``None`` = unbounded; scalars broadcast; ``-inf``/``inf`` allowed).
     name : a name for the CasADi functions (and compiled artefacts).
-    jit : compile F and its Jacobians to C (cached on disk; ``RuntimeError`` if compiling
-        fails). Default off, by measurement: on the 310-variable interacting game compiled
-        F and J evaluate ~6x faster, but a whole solve only ~13% (the factorization and the
-        iteration logic dominate) for a 4.6 s first compile of every new problem; on the
-        racing game (a 227k-instruction Jacobian) ``gcc -O0`` needed 115 s for a ~10% faster
-        Jacobian (4.1 vs 4.5 ms) and ``-O1`` minutes and gigabytes.
+    jit : compile ``F`` and ``dF/dz`` (what the solvers call) to C, cached on disk.
+        ``True``: always (``RuntimeError`` if compiling fails); ``False``: never (CasADi's
+        virtual machine); ``None`` (default): when :func:`jit_pays` says so (SX, a C
+        compiler, :data:`JIT_INSTRUCTIONS` bounds), silently keeping the virtual machine if
+        compiling fails. Measured on the 50-variable lane change (11k instructions): the
+        Jacobian 2.2 us compiled vs 60 us (half of a cold solve), a one-time 2-4 s compile;
+        on the racing game (a 227k-instruction Jacobian) ``gcc -O0`` needed 115 s for a
+        ~10% faster Jacobian and ``-O1`` minutes and gigabytes, hence the upper bound.
 
     Evaluation is not thread-safe (one set of buffers per instance).
     """
@@ -147,9 +165,13 @@ class ParametricMCP:
                      ca.Function(f"{name}_J", [z, theta], [J]),
                      ca.Function(f"{name}_P", [z, theta], [P])]
         self.compiled = False
-        if jit:
-            functions = compile_functions(functions, name)
-            self.compiled = True
+        if jit or (jit is None and jit_pays(functions[:2])):
+            try:
+                functions[:2] = compile_functions(functions[:2], name)
+                self.compiled = True
+            except RuntimeError:
+                if jit:
+                    raise
         self._F, self._J, self._P = (_BufferedFunction(f) for f in functions)
         self._J_indptr = np.asarray(pattern.colind(), dtype=np.int32)
         self._J_indices = np.asarray(pattern.row(), dtype=np.int32)

@@ -10,8 +10,10 @@ stage by stage until one solves. First two stages:
   continuation and the paper's examples behave predictably;
 - cold start with ``first="newton"``: semismooth Newton first with a short ``patience``
   (10 iterations without progress), then the interior point. Measured ~1.5-2x faster on
-  the interacting game and the lane change (fewer iterations), equally reliable, but it
-  may land on a different equilibrium of a game with several;
+  the interacting game and the lane change (lane change N = 10: median 8 iterations
+  instead of 16, every start solved), but it lands on a different equilibrium of games with
+  several: Harker's corner (10, 5) from a cold start at ``alpha = 10`` becomes (5, 9), and
+  19 of 300 lane-change starts end on another equilibrium than the interior point's;
 - warm start: semismooth Newton first (a few steps from a nearby solution), then the
   interior point.
 
@@ -20,6 +22,12 @@ stronger regularization, semismooth Newton with a monotone line search, the inte
 from the best point so far. The failure reported is a divergence if any stage diverged
 (the signature of infeasibility), else the stage with the smallest residual; its
 ``message`` lists every stage. All stages share one iteration and wall-time budget.
+
+No stage is skipped on a suspicion of infeasibility: measured, feasible hard instances
+look like infeasible ones in the first two stages (two-player head-on game, N = 15: the
+cold interior point diverged to |z| ~ 1e7 and Newton stalled with constraints violated
+by ~4 before the first fallback solved them), so an early exit would lose solvable games.
+
 """
 from __future__ import annotations
 
@@ -105,8 +113,8 @@ def solve_mcp(
         polish = newton(ip.z, {})
         if polish.converged or out_of_budget(polish):
             return polish
-        return interior_point(fun, jac, lb, ub, ip.z, warm_start=True, eps0=max(tol, 1e-3 * polish_tol),
-                              **common, **opts)
+        return interior_point(fun, jac, lb, ub, ip.z, warm_start=True, **common,
+                              **{**opts, "eps0": max(tol, 1e-3 * polish_tol)})
 
     if first not in ("interior_point", "newton"):
         raise ValueError(f"first must be 'interior_point' or 'newton', got {first!r}")

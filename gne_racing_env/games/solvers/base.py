@@ -43,8 +43,12 @@ def natural_residual(z: np.ndarray, F: np.ndarray, lb: np.ndarray, ub: np.ndarra
     """``||z - clip(z - F, lb, ub)||_inf``; zero exactly at solutions of the MCP; inf if F is not finite."""
     if z.size == 0:
         return 0.0
-    value = float(np.max(np.abs(z - np.clip(z - F, lb, ub))))
-    return value if np.isfinite(value) else float("inf")
+    step = z - F
+    np.maximum(step, lb, out=step)  # clip(z - F, lb, ub) with ufuncs only: the hot path
+    np.minimum(step, ub, out=step)
+    step -= z
+    value = float(np.abs(step, out=step).max())
+    return value if value < np.inf else float("inf")  # NaN and inf both count as inf
 
 
 def check_bounds(lb, ub, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -42,7 +42,7 @@ def _fraction_to_boundary(v: np.ndarray, dv: np.ndarray, tau: float) -> float:
     neg = dv < 0
     if not neg.any():
         return 1.0
-    return float(min(1.0, tau * np.min(-v[neg] / dv[neg])))
+    return min(1.0, tau * float((v[neg] / -dv[neg]).min()))
 
 
 def _amax(v: np.ndarray) -> float:
@@ -99,18 +99,23 @@ def interior_point(
         lb, ub = check_bounds(lb, ub, z0.size)
         limits = Limits(max_iter, time_limit)
     n = z0.size
-    # every finite bound b: component idx[b], sign +1 (lower) / -1 (upper), value c[b];
-    # its gap sign (z - c) > 0 and multiplier w[b] > 0
-    lo_idx, up_idx = np.flatnonzero(np.isfinite(lb)), np.flatnonzero(np.isfinite(ub))
-    idx = np.concatenate([lo_idx, up_idx])
-    sign = np.concatenate([np.ones(lo_idx.size), -np.ones(up_idx.size)])
-    c = np.concatenate([lb[lo_idx], ub[up_idx]])
+    # the bounds stacked as [lower of every component; upper of every component]: gap
+    # sign (z - c) > 0 and multiplier w > 0 per finite bound; a missing bound has mask 0,
+    # gap 1 and multiplier 0, so it drops out of every formula (no index bookkeeping)
+    has = np.concatenate([np.isfinite(lb), np.isfinite(ub)])
+    mask = has.astype(float)
+    sign = np.concatenate([np.ones(n), -np.ones(n)])
+    c = np.where(has, np.concatenate([lb, ub]), 0.0)
+
+    def gaps(z: np.ndarray) -> np.ndarray:
+        return np.where(has, sign * (np.concatenate((z, z)) - c), 1.0)
+
     if eps0 is None:
         eps0 = max(tol, 1e-6) if warm_start else 1.0
     if margin is None:
         margin = min(1.0, np.sqrt(eps0)) if warm_start else 1.0
     z = interior_start(z0, lb, ub, margin)
-    bounded = np.isfinite(lb) | np.isfinite(ub)
+    bounded = has[:n] | has[n:]
     system = NewtonSystem(n, regularization, linear_solver)
     it = 0
 
@@ -120,12 +125,15 @@ def interior_point(
                          iterations=it, solve_time=limits.elapsed(), method="interior_point", message=message)
 
     F = checked_residual(fun, z)
-    if not np.all(np.isfinite(F)):
+    if not np.isfinite(F).all():
         return result("nonfinite", None, "F is not finite at the (interior) start point")
     eps = float(eps0)
-    gap = sign * (z[idx] - c)
+    gap = gaps(z)
     # warm: multipliers from F (w_lower - w_upper ~ F), complementarity ~ eps
-    w = np.maximum(sign * F[idx], eps / gap) if warm_start else eps / gap
+    w = eps / gap
+    if warm_start:
+        np.maximum(sign * np.concatenate((F, F)), w, out=w)
+    w *= mask
     inner = 0
     best, since_best = np.inf, 0
     while True:
@@ -144,8 +152,9 @@ def interior_point(
                                                f"(|z|, |w| = {size:.1e}): the MCP likely has no solution")
             return result("stalled", F, f"natural residual not below {best:.3g} for {patience} iterations")
         since_best += 1
-        r = F - np.bincount(idx, sign * w, minlength=n)
-        kkt = max(_amax(r), _amax(gap * w - eps))
+        r = F - (w[:n] - w[n:])
+        comp = gap * w - eps * mask
+        kkt = max(_amax(r), _amax(comp))
         if kkt <= eps or inner >= max_inner:
             # outer update: tighten eps after a converged inner loop, loosen it after a failed one
             if kkt <= eps:
@@ -153,14 +162,14 @@ def interior_point(
             else:
                 eps = min(eps * (1.0 + loosening), 1.0)
             inner = 0
-        comp = gap * w - eps
-        # reduced Newton system: (J + D + eta I) dz = -r - sum_b sign_b comp_b / gap_b e_idx[b]
-        d = np.bincount(idx, w / gap, minlength=n)
-        rhs = -r - np.bincount(idx, sign * comp / gap, minlength=n)
-        dz = system.solve(system.assemble(jac, z, diag=d), rhs)
+            comp = gap * w - eps * mask
+        # reduced Newton system: (J + D + eta I) dz = -r - (comp/gap)_lower + (comp/gap)_upper
+        q = w / gap
+        cg = comp / gap
+        dz = system.solve(system.assemble(jac, z, diag=q[:n] + q[n:]), cg[n:] - cg[:n] - r)
         if dz is None:
             return result("stalled", F, "Newton matrix singular even after regularization")
-        dgap = sign * dz[idx]
+        dgap = np.concatenate((dz, -dz)) * mask
         dw = (-comp - w * dgap) / gap
         # bounded components step by their gaps' rule, free ones together with the multipliers
         a_b = _fraction_to_boundary(gap, dgap, tau)
@@ -173,11 +182,11 @@ def interior_point(
         if verbose:
             print(f"ip {it:4d}  eps {eps:8.2e}  kkt {kkt:8.2e}  nat {nat:8.2e}  a_bounded {a_b:5.3f}"
                   f"  a_free {a_w:5.3f}  reg {system.last_eta:7.1e}")
-        if not np.all(np.isfinite(F_new)):
+        if not np.isfinite(F_new).all():
             return result("nonfinite", F, "F became NaN/inf at an interior-point iterate")
         z, F = z_new, F_new
-        w = w + a_w * dw
-        gap = sign * (z[idx] - c)
+        w += a_w * dw
+        gap = gaps(z)
         size = max(_amax(z), _amax(w))
         if size > DIVERGENCE_BOUND:
             return result("diverged", F, f"iterates diverged (|z|, |w| > {DIVERGENCE_BOUND:.0e}): "

@@ -3,7 +3,9 @@
 Both solvers need matrices of this one form (``r`` a row scaling, ``d`` a diagonal shift) on
 the Jacobian's sparsity pattern plus the diagonal. When the Jacobian comes with the same CSC
 index arrays every call (as :class:`~gne_racing_env.games.mcp.ParametricMCP` guarantees), the
-pattern analysis is done once and each assembly is a few vectorized array operations.
+pattern analysis is done once and each assembly is a few vectorized array operations. The
+analysis is cached by the pattern's content across solves; it holds no numbers, so results
+depend on the inputs only (not on which problems were solved before).
 
 Factorizations (``linear_solver``):
 
@@ -11,8 +13,9 @@ Factorizations (``linear_solver``):
   COLAMD fill-reducing permutation) and cached, called through fixed buffers. QR needs no
   pivoting, so it is stable on the indefinite, nonsymmetric matrices of games. Measured
   ~4x faster than SuperLU on a 310-variable game matrix (115 us vs 450 us).
-- ``"dense"``: LAPACK LU (``dgetrf``/``dgetrs``); for small or dense matrices, where
-  sparse QR's fill makes it slow (a 50-variable condensed game: dense Jacobian).
+- ``"dense"``: LAPACK LU with partial pivoting (``dgesv``) on a column-major buffer filled
+  in place; for small or dense matrices, where sparse QR's fill makes it slow (a
+  50-variable condensed game: dense Jacobian).
 - ``"superlu"``: ``scipy.sparse.linalg.splu`` (ordering and factorization every call).
 - ``"auto"`` (default): ``"dense"`` when ``n <= DENSE_MAX_N`` or the pattern is over
   ``DENSE_MIN_DENSITY`` full (and ``n <= 1000``), else ``"qr"``.
@@ -28,7 +31,7 @@ from collections import OrderedDict
 
 import casadi as ca
 import numpy as np
-from scipy.linalg.lapack import dgetrf as getrf, dgetrs as getrs
+from scipy.linalg.lapack import dgesv as gesv
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -37,8 +40,6 @@ REGULARIZATION_LADDER = (1e-10, 1e-7, 1e-4, 1e-2)
 LINEAR_SOLVERS = ("auto", "qr", "dense", "superlu")
 DENSE_MAX_N = 100
 DENSE_MIN_DENSITY = 0.2
-_QR_CACHE: OrderedDict = OrderedDict()
-_QR_CACHE_SIZE = 32
 
 
 class _CasadiQR:
@@ -81,17 +82,61 @@ class _CasadiQR:
         return x, float(self._r[0])
 
 
-def _qr_for(n: int, indptr: np.ndarray, indices: np.ndarray) -> _CasadiQR:
-    key = hashlib.blake2b(np.ascontiguousarray(indptr, dtype=np.int64).tobytes()
-                          + np.ascontiguousarray(indices, dtype=np.int64).tobytes(), digest_size=16).digest()
-    solver = _QR_CACHE.get(key)
-    if solver is None:
-        solver = _QR_CACHE[key] = _CasadiQR(n, indptr, indices)
-        if len(_QR_CACHE) > _QR_CACHE_SIZE:
-            _QR_CACHE.popitem(last=False)
+class _Pattern:
+    """The analysis of one Jacobian pattern for one ``linear_solver`` (read-only, shared):
+    ``A``'s pattern (``J``'s united with the diagonal), where ``J``'s nonzeros and the
+    diagonal sit in it, the factorization kind and, for ``"qr"``, the symbolic QR."""
+
+    def __init__(self, n: int, j_indptr: np.ndarray, j_indices: np.ndarray, linear_solver: str):
+        cols = np.repeat(np.arange(n), np.diff(j_indptr))
+        rows = j_indices
+        present = np.zeros(n, dtype=bool)
+        present[cols[rows == cols]] = True
+        if present.all():
+            self.merge = None
+            indptr, indices = np.array(j_indptr), np.array(j_indices)  # copies: the cache outlives them
+        else:  # unite J's pattern with the diagonal; merge maps J's nonzeros into it
+            missing = np.flatnonzero(~present)
+            all_rows = np.concatenate([rows, missing])
+            all_cols = np.concatenate([cols, missing])
+            order = np.lexsort((all_rows, all_cols))
+            inv = np.empty_like(order)
+            inv[order] = np.arange(order.size)
+            self.merge = inv[: rows.size]
+            indices = all_rows[order].astype(np.int32)
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(all_cols, minlength=n))]).astype(np.int32)
+            cols = np.repeat(np.arange(n), np.diff(indptr))
+        self.indptr, self.indices, self.cols = indptr, indices, cols
+        diag_pos = np.flatnonzero(indices == cols)
+        self.diag = diag_pos[np.argsort(indices[diag_pos])]
+        kind = linear_solver
+        if kind == "auto":
+            dense = n <= DENSE_MAX_N or (indices.size >= DENSE_MIN_DENSITY * n * n and n <= 1000)
+            kind = "dense" if dense else "qr"
+        self.kind = kind
+        # the QR's buffers are overwritten in full by every solve: sharing it carries no state
+        self.qr = _CasadiQR(n, indptr, indices) if kind == "qr" else None
+        self.dense_pos = cols.astype(np.intp) * n + indices if kind == "dense" else None
+
+
+_PATTERNS: OrderedDict = OrderedDict()
+_PATTERNS_SIZE = 32
+
+
+def _pattern_for(n: int, indptr: np.ndarray, indices: np.ndarray, linear_solver: str) -> _Pattern:
+    """The cached :class:`_Pattern` of a CSC pattern (keyed by its content, least recently
+    used dropped past :data:`_PATTERNS_SIZE`): the analysis, and the QR's, is done once."""
+    key = (n, linear_solver, hashlib.blake2b(np.ascontiguousarray(indptr, dtype=np.int64).tobytes()
+                                             + np.ascontiguousarray(indices, dtype=np.int64).tobytes(),
+                                             digest_size=16).digest())
+    pattern = _PATTERNS.get(key)
+    if pattern is None:
+        pattern = _PATTERNS[key] = _Pattern(n, indptr, indices, linear_solver)
+        if len(_PATTERNS) > _PATTERNS_SIZE:
+            _PATTERNS.popitem(last=False)
     else:
-        _QR_CACHE.move_to_end(key)
-    return solver
+        _PATTERNS.move_to_end(key)
+    return pattern
 
 
 class NewtonSystem:
@@ -104,55 +149,39 @@ class NewtonSystem:
         self.eta = float(eta)  # always-on regularization
         self.linear_solver = linear_solver
         self._indptr = None
-        self._indices = None
-        self._merge = None  # index map into a pattern with an explicit diagonal, if J lacks one
-        self._qr = None
+        self._indices = None  # J's pattern as last seen (identity checked on the fast path)
+        self._p = None  # its _Pattern
+        self._dense = None
         self.last_eta = 0.0
 
+    @property
+    def kind(self) -> str:
+        """The factorization in use (``"qr"``, ``"dense"`` or ``"superlu"``; after the first assembly)."""
+        return self._p.kind
+
     def _analyze(self, j_indptr: np.ndarray, j_indices: np.ndarray) -> None:
-        n = self.n
-        cols = np.repeat(np.arange(n), np.diff(j_indptr))
-        rows = j_indices
-        present = np.zeros(n, dtype=bool)
-        present[cols[rows == cols]] = True
-        if present.all():
-            self._merge = None
-            indptr, indices = j_indptr, j_indices
-        else:  # unite J's pattern with the diagonal; _merge maps J's nonzeros into it
-            missing = np.flatnonzero(~present)
-            all_rows = np.concatenate([rows, missing])
-            all_cols = np.concatenate([cols, missing])
-            order = np.lexsort((all_rows, all_cols))
-            inv = np.empty_like(order)
-            inv[order] = np.arange(order.size)
-            self._merge = inv[: rows.size]
-            indices = all_rows[order].astype(np.int32)
-            indptr = np.concatenate([[0], np.cumsum(np.bincount(all_cols, minlength=n))]).astype(np.int32)
-            cols = np.repeat(np.arange(n), np.diff(indptr))
-        self._a_indptr, self._a_indices, self._a_cols = indptr, indices, cols
-        diag_pos = np.flatnonzero(indices == cols)
-        self._diag = diag_pos[np.argsort(indices[diag_pos])]
+        self._p = _pattern_for(self.n, j_indptr, j_indices, self.linear_solver)
         self._indptr, self._indices = j_indptr, j_indices
-        kind = self.linear_solver
-        if kind == "auto":
-            dense = n <= DENSE_MAX_N or (indices.size >= DENSE_MIN_DENSITY * n * n and n <= 1000)
-            kind = "dense" if dense else "qr"
-        self.kind = kind
-        self._qr = _qr_for(n, indptr, indices) if kind == "qr" else None
-        self._dense_index = (indices, cols) if kind == "dense" else None
+        if self._p.kind == "dense":  # per system; entries off the pattern stay zero
+            self._dense = np.zeros((self.n, self.n), order="F")
+            self._dense_flat = self._dense.reshape(-1, order="F")  # a view
+        else:
+            self._dense = None
 
     def assemble(self, jac, z: np.ndarray, row_scale: np.ndarray | None = None,
                  diag: np.ndarray | None = None) -> np.ndarray:
         """Nonzeros of ``diag(row_scale) J(z) + diag(diag) + eta I`` on :meth:`matrix`'s pattern.
 
         ``jac(z)`` returns the Jacobian (sparse or dense); a ``jac`` with ``values(z)`` and
-        fixed ``indptr``/``indices`` attributes (a CSC pattern) is called for the nonzeros only.
+        fixed ``indptr``/``indices`` attributes (a CSC pattern) is called for the nonzeros only
+        (``values`` must return a new array: it is scaled in place).
         """
         values = getattr(jac, "values", None)
         if values is not None:
             if jac.indices is not self._indices:
                 self._analyze(jac.indptr, jac.indices)
             jdata = values(z)
+            data = jdata if self._p.merge is None else None
         else:
             J = jac(z)
             if not (sp.issparse(J) and J.format == "csc" and J.has_canonical_format):
@@ -164,43 +193,45 @@ class NewtonSystem:
                     and np.array_equal(J.indices, self._indices)):
                 self._analyze(J.indptr, J.indices)
             jdata = J.data
-        if self._merge is None:
-            data = np.array(jdata, dtype=float)
-        else:
-            data = np.zeros(self._a_indices.size)
-            data[self._merge] = jdata
+            data = np.array(jdata, dtype=float) if self._p.merge is None else None
+        if data is None:
+            data = np.zeros(self._p.indices.size)
+            data[self._p.merge] = jdata
         if row_scale is not None:
-            data *= row_scale[self._a_indices]
+            data *= row_scale[self._p.indices]
         if diag is not None:
-            data[self._diag] += diag
-        if self.eta:
-            data[self._diag] += self.eta
+            data[self._p.diag] += diag + self.eta if self.eta else diag
+        elif self.eta:
+            data[self._p.diag] += self.eta
         return data
 
     def transpose_times(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``A' v`` for ``A`` with nonzeros ``data`` (from :meth:`assemble`), without building ``A``."""
-        return np.bincount(self._a_cols, data * v[self._a_indices], minlength=self.n)
+        return np.bincount(self._p.cols, data * v[self._p.indices], minlength=self.n)
 
     def matrix(self, data: np.ndarray) -> sp.csc_matrix:
         """The CSC matrix with nonzeros ``data`` (from :meth:`assemble`)."""
-        return sp.csc_matrix((data, self._a_indices, self._a_indptr), shape=(self.n, self.n))
+        return sp.csc_matrix((data, self._p.indices, self._p.indptr), shape=(self.n, self.n))
 
-    def _factor_solve(self, data: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-        if self._qr is not None:
+    def _factor_solve(self, data: np.ndarray, b: np.ndarray, accept: float) -> np.ndarray | None:
+        """``A x = b`` by the chosen factorization; ``None`` if it fails or (QR, dense) the
+        residual ``||A x - b||_inf`` exceeds ``accept`` (a numerically singular ``A``)."""
+        if self._p.qr is not None:
             with np.errstate(all="ignore"):
-                x, res = self._qr(data, b)
-            if not res <= 1e-6 * (1.0 + np.max(np.abs(b), initial=0.0)):
+                x, res = self._p.qr(data, b)
+            if not res <= accept:
                 return None
-        elif self._dense_index is not None:
-            A = np.zeros((self.n, self.n))
-            A[self._dense_index] = data
-            lu, piv, info = getrf(A, overwrite_a=False)
+        elif self._dense is not None:
+            A = self._dense
+            self._dense_flat[self._p.dense_pos] = data
+            _, _, x, info = gesv(A, b)  # copies A: A stays intact for the residual check
             if info != 0:  # info > 0: exactly singular
                 return None
-            x, info = getrs(lu, piv, b)
             with np.errstate(all="ignore"):
-                res = np.max(np.abs(A @ x - b), initial=0.0)
-            if info != 0 or not res <= 1e-6 * (1.0 + np.max(np.abs(b), initial=0.0)):
+                res = A @ x
+                res -= b
+                res = np.abs(res, out=res).max() if b.size else 0.0
+            if not res <= accept:
                 return None
         else:
             try:
@@ -209,21 +240,22 @@ class NewtonSystem:
                     x = spla.splu(self.matrix(data)).solve(b)
             except (RuntimeError, ValueError):
                 return None
-        return x if np.all(np.isfinite(x)) else None
+        return x if np.isfinite(x).all() else None
 
     def solve(self, data: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """Solve ``A x = b`` (``A``'s nonzeros from :meth:`assemble`); on a singular or
         non-finite outcome retry with ``A + eta I`` along :data:`REGULARIZATION_LADDER`.
         ``None`` if every attempt fails; ``last_eta`` records the extra regularization used."""
-        x = self._factor_solve(data, b)
+        accept = 1e-6 * (1.0 + (float(np.abs(b).max()) if b.size else 0.0))
+        x = self._factor_solve(data, b, accept)
         self.last_eta = 0.0
         if x is not None:
             return x
         scale = max(1.0, float(np.max(np.abs(data), initial=0.0)))
         for rel in REGULARIZATION_LADDER:
             shifted = data.copy()
-            shifted[self._diag] += rel * scale
-            x = self._factor_solve(shifted, b)
+            shifted[self._p.diag] += rel * scale
+            x = self._factor_solve(shifted, b, accept)
             if x is not None:
                 self.last_eta = rel * scale
                 return x

@@ -39,36 +39,32 @@ def _phi(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 class FischerBurmeister:
-    """``Phi(z)`` and the diagonals ``da, db`` of its generalized Jacobian ``diag(db) J + diag(da)``."""
+    """``Phi(z)`` and the diagonals ``da, db`` of its generalized Jacobian ``diag(db) J + diag(da)``.
+
+    Evaluated on whole vectors, with the four cases of the module doc as one composition:
+    ``c = -phi(ub - z, -F)`` where ``ub`` is finite (else ``c = F``), then
+    ``Phi = phi(z - lb, c)`` where ``lb`` is finite (else ``Phi = c``).
+    """
 
     def __init__(self, lb: np.ndarray, ub: np.ndarray):
-        fl, fu = np.isfinite(lb), np.isfinite(ub)
-        self.free = np.flatnonzero(~fl & ~fu)
-        self.lower = np.flatnonzero(fl & ~fu)
-        self.upper = np.flatnonzero(~fl & fu)
-        self.box = np.flatnonzero(fl & fu)
-        self.lb, self.ub = lb, ub
+        self.lo, self.up = np.isfinite(lb), np.isfinite(ub)
+        self.any_lo, self.any_up = bool(self.lo.any()), bool(self.up.any())
+        self.lb = np.where(self.lo, lb, 0.0)  # finite stand-ins where a bound is missing
+        self.ub = np.where(self.up, ub, 0.0)
 
     def __call__(self, z: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = z.size
-        Phi = np.empty(n)
-        da = np.zeros(n)
-        db = np.ones(n)
-        i = self.free
-        Phi[i] = F[i]
-        i = self.lower
-        if i.size:
-            Phi[i], da[i], db[i] = _phi(z[i] - self.lb[i], F[i])
-        i = self.upper
-        if i.size:
-            v, pa, pb = _phi(self.ub[i] - z[i], -F[i])
-            Phi[i], da[i], db[i] = -v, pa, pb
-        i = self.box
-        if i.size:
-            c, ca_, cb = _phi(self.ub[i] - z[i], -F[i])
-            v, pa, pb = _phi(z[i] - self.lb[i], -c)
-            Phi[i], da[i], db[i] = v, pa + pb * ca_, pb * cb
-        return Phi, da, db
+        if self.any_up:
+            v, pa, pb = _phi(self.ub - z, -F)
+            c = np.where(self.up, -v, F)
+            ca_ = np.where(self.up, pa, 0.0)
+            cb = np.where(self.up, pb, 1.0)
+        else:
+            c, ca_, cb = F, np.zeros(z.size), np.ones(z.size)
+        if not self.any_lo:
+            return c, ca_, cb
+        v, pa, pb = _phi(z - self.lb, c)
+        return (np.where(self.lo, v, c), np.where(self.lo, pa + pb * ca_, ca_),
+                np.where(self.lo, pb * cb, cb))
 
 
 def semismooth_newton(
@@ -119,7 +115,7 @@ def semismooth_newton(
                          iterations=it, solve_time=limits.elapsed(), method="semismooth_newton", message=message)
 
     F = checked_residual(fun, z)
-    if not np.all(np.isfinite(F)):
+    if not np.isfinite(F).all():
         return result("nonfinite", z, None, "F is not finite at the start point")
     Phi, da, db = fb(z, F)
     psi = 0.5 * float(Phi @ Phi)
@@ -145,20 +141,22 @@ def semismooth_newton(
         since_best += 1
         data = system.assemble(jac, z, row_scale=db, diag=da)
         grad = system.transpose_times(data, Phi)
-        if not np.any(grad):
+        if not grad.any():
             return result("stalled", z, F, "zero merit gradient: a stationary point of 0.5||Phi||^2, not a solution")
         d, kind = system.solve(data, -Phi), "newton"
-        if d is None or grad @ d > -rho * np.linalg.norm(d) ** power:
+        slope = _descent(grad, d, rho, power)
+        if slope is None:
             d, kind = _levenberg_marquardt(system.matrix(data), Phi, grad, psi), "levenberg-marquardt"
-            if d is None or grad @ d > -rho * np.linalg.norm(d) ** power:
+            slope = _descent(grad, d, rho, power)
+            if slope is None:
                 d, kind = -grad, "steepest descent"
-        slope = float(grad @ d)
+                slope = -float(grad @ grad)
         reference = max(history)
         t = 1.0
         while True:
             z_t = z + t * d
             F_t = fun(z_t)
-            if np.all(np.isfinite(F_t)):
+            if np.isfinite(F_t).all():
                 Phi_t, da_t, db_t = fb(z_t, F_t)
                 psi_t = 0.5 * float(Phi_t @ Phi_t)
                 if psi_t <= reference + armijo * t * slope:
@@ -174,9 +172,17 @@ def semismooth_newton(
         history.append(psi)
         if len(history) > memory:
             history.pop(0)
-        if np.max(np.abs(z)) > DIVERGENCE_BOUND:
+        if np.abs(z).max() > DIVERGENCE_BOUND:
             return result("diverged", z, F, f"iterates diverged (|z| > {DIVERGENCE_BOUND:.0e}): "
                                               "the MCP likely has no solution")
+
+
+def _descent(grad: np.ndarray, d: np.ndarray | None, rho: float, power: float) -> float | None:
+    """The slope ``grad' d`` if ``d`` passes the descent test ``grad' d <= -rho ||d||^power``."""
+    if d is None:
+        return None
+    slope = float(grad @ d)
+    return slope if slope <= -rho * float(d @ d) ** (0.5 * power) else None
 
 
 def _levenberg_marquardt(H: sp.csc_matrix, Phi: np.ndarray, grad: np.ndarray, psi: float) -> np.ndarray | None:
@@ -188,4 +194,4 @@ def _levenberg_marquardt(H: sp.csc_matrix, Phi: np.ndarray, grad: np.ndarray, ps
         d = spla.splu(N).solve(-grad)
     except RuntimeError:
         return None
-    return d if np.all(np.isfinite(d)) else None
+    return d if np.isfinite(d).all() else None
