@@ -6,6 +6,7 @@ Every agent maps the cars' 6-states ``{car: [v, e_psi, s, e_y, X, Y]}`` to its o
 from .base import CLOSED_LOOP_D_SAFE, CLOSED_LOOP_LANE_MARGIN, MPCAgent, Plan, SolveStats, closed_loop_game
 from .baselines import BestResponseMPC, BlindMPCAgent, IBRAgent, NormalizedAgent
 from .gne_mpc import GNEMPCAgent
+from .meta_alpha import MetaAlphaAgent
 
 __all__ = ["BestResponseMPC", "BlindMPCAgent", "CLOSED_LOOP_D_SAFE", "CLOSED_LOOP_LANE_MARGIN", "GNEMPCAgent",
-           "IBRAgent", "MPCAgent", "NormalizedAgent", "Plan", "SolveStats", "closed_loop_game"]
+           "IBRAgent", "MetaAlphaAgent", "MPCAgent", "NormalizedAgent", "Plan", "SolveStats", "closed_loop_game"]

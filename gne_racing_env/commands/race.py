@@ -48,7 +48,7 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
         raise ValueError(f"--steps must be >= 1, got {steps}")
     env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
     start = sample_paper_mc(env.track, np.random.default_rng(seed))
-    agents = {name: make_agent(kind, name, env.track, alpha, env.params)
+    agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
               for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)
     outcome = "ego WINS" if result.win else "ego loses"

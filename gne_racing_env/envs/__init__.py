@@ -1,4 +1,5 @@
-"""Environments: the PettingZoo racing ParallelEnv, its contact model and rendering."""
+"""Environments: the PettingZoo racing ParallelEnv, its contact model and rendering, and the
+Gymnasium alpha-selection env ``AlphaSelect-v0`` (registered by ``import gne_racing_env``)."""
 from .racing_env import RacingEnv, env, parallel_env
 from .rendering import Renderer, save_episode
 

@@ -111,13 +111,22 @@ def _counters(agent) -> tuple[int, int, list[float]]:
             list(getattr(stats, "solve_times", [])))
 
 
-AGENT_KINDS = ("gne", "blind", "ibr")
+AGENT_KINDS = ("gne", "blind", "ibr", "meta")
 
 
-def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params):
-    """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC) or
-    ``ibr`` (iterated best response); the baselines ignore ``alpha``."""
-    from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent
+def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20):
+    """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
+    ``ibr`` (iterated best response) or ``meta`` (GNE-MPC whose alpha comes from the shipped
+    policy, ``train/models/alpha_ppo.zip``; ``steps`` is the race length it is told). The
+    baselines and ``meta`` ignore ``alpha``."""
+    from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent
+
+    if kind == "meta":
+        from .evaluate import DEFAULT_MODEL
+
+        other = OPPONENT if agent_id == EGO else EGO
+        return MetaAlphaAgent(DEFAULT_MODEL, agent_id, track=track, steps=steps, opponent=other,
+                              vehicle_params=vehicle_params)
 
     if kind == "gne":
         return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)

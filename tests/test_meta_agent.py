@@ -1,0 +1,95 @@
+"""MetaAlphaAgent: sees what AlphaSelect-v0 shows the policy; PPO trains, saves, reloads, replays."""
+import numpy as np
+import pytest
+
+from agents.meta_alpha import MetaAlphaAgent
+from gne_racing_env.envs.alpha_select import AlphaSelectEnv, action_to_alpha
+from gne_racing_env.study.opponents import Opponent, OpponentSpec
+from gne_racing_env.study.race import EGO, OPPONENT, run_race
+
+
+class RecordingPolicy:
+    """A deterministic stand-in for an SB3 model: action = tanh(gap + lateral speed), observations kept."""
+
+    def __init__(self):
+        self.seen = []
+
+    def predict(self, obs, deterministic=True):
+        self.seen.append(np.array(obs, copy=True))
+        return np.array([np.tanh(obs[0] + obs[11] + 0.3 * obs[4])], np.float32), None
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = AlphaSelectEnv(steps=8)
+    yield e
+    e.close()
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_agent_builds_the_env_observation(env, k):
+    env.k = k
+    spec = OpponentSpec("switching", 0.1, 8.0, 3)
+    policy = RecordingPolicy()
+    obs, _ = env.reset(seed=4, options={"opponent": spec})
+    start = env.race.states
+    env_obs, env_alphas, done = [obs], [], False
+    while not done:
+        obs, _, done, _, info = env.step(policy.predict(obs)[0])
+        env_alphas.append(info["alpha"])
+        env_obs.append(obs)
+    agent_policy = RecordingPolicy()
+    agent = MetaAlphaAgent(model=agent_policy, track=env.track, k=k, steps=8, vehicle_params=env.race.params)
+    opponent = Opponent(OPPONENT, env.track, env.race.params)
+    opponent.set_spec(spec)
+    result = run_race(env.race, {EGO: agent, OPPONENT: opponent}, start, steps=8)
+    decisions = len(agent_policy.seen)
+    assert decisions == -(-result.steps // k)
+    np.testing.assert_allclose(np.array(agent_policy.seen), np.array(env_obs[:decisions]), atol=1e-5)
+    assert agent.alphas[::k] == pytest.approx(env_alphas[:decisions], rel=1e-6)
+    assert agent.alphas[0] == pytest.approx(action_to_alpha(np.tanh(env_obs[0][0] + 0.3 * env_obs[0][4])))
+    env.k = 1
+
+
+def test_agent_arguments():
+    with pytest.raises(ValueError):
+        MetaAlphaAgent("/nonexistent/alpha.zip")
+    with pytest.raises(ValueError):
+        MetaAlphaAgent(model=RecordingPolicy(), alpha=2.0)
+    with pytest.raises(ValueError):
+        MetaAlphaAgent(model=RecordingPolicy(), k=0)
+    with pytest.raises(ValueError):
+        MetaAlphaAgent()
+
+
+def _episode(model, seed):
+    e = AlphaSelectEnv(steps=6)
+    obs, _ = e.reset(seed=seed)
+    actions, rewards, done = [], [], False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, r, done, _, _ = e.step(action)
+        actions.append(float(action[0]))
+        rewards.append(r)
+    return actions, rewards
+
+
+def test_ppo_trains_saves_reloads_and_replays(tmp_path):
+    from stable_baselines3 import PPO
+
+    from train.train_alpha import MODEL_NAME, train
+
+    model, summary = train(steps=96, seed=0, out=tmp_path, n_envs=1, race_steps=6, progress=False,
+                           subprocess=False, n_steps=48)
+    assert summary["steps_done"] == 96
+    assert (tmp_path / MODEL_NAME).is_file() and (tmp_path / "progress.csv").is_file()
+    lengths = [int(line.split(",")[1]) for line in (tmp_path / "monitor.csv").read_text().splitlines()[2:]]
+    assert all(1 <= n <= 6 for n in lengths) and 96 - 6 < sum(lengths) <= 96  # the last episode may be unfinished
+    loaded = PPO.load(tmp_path / MODEL_NAME, device="cpu")
+    probe = np.linspace(-1, 1, 16, dtype=np.float32)
+    np.testing.assert_array_equal(model.predict(probe, deterministic=True)[0],
+                                  loaded.predict(probe, deterministic=True)[0])
+    first, second = _episode(loaded, 21), _episode(loaded, 21)
+    assert first == second
+    agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=6)
+    assert agent.model.observation_space.shape == (16,)

@@ -1,0 +1,138 @@
+"""Train the alpha meta-policy: PPO (stable-baselines3) on ``AlphaSelect-v0``.
+
+Runs ``--n-envs`` copies of the env in subprocesses (one per core), logs SB3's progress
+table to ``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar,
+saves checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
+``--minutes`` stops the run cleanly (and saves) after a wall-clock budget.
+
+Example (the shipped model, see ``train/models/README.md``)::
+
+    python train/train_alpha.py --steps 120000 --seed 0 --out train/models
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import gymnasium
+from tqdm import tqdm
+
+MODEL_NAME = "alpha_ppo.zip"
+
+
+def make_env(rank: int, seed: int, population: str, k: int, steps: int):
+    """A thunk building one ``AlphaSelect-v0`` (imports inside, for the subprocesses)."""
+
+    def thunk():
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        import gne_racing_env.envs  # noqa: F401  (registers AlphaSelect-v0)
+
+        env = gymnasium.make("AlphaSelect-v0", population=population, k=k, steps=steps)
+        env.reset(seed=seed + rank)
+        return env
+
+    return thunk
+
+
+def ppo_kwargs(n_envs: int, n_steps: int | None = None) -> dict:
+    """The PPO hyper-parameters: by default rollouts of 512 decisions per update (about 25
+    races of 20 decisions; the env runs at only ~5-20 decisions/s here), ``n_steps`` per env,
+    minibatches of up to 64, a short discount horizon, a small [64, 64] MLP (a small zip)."""
+    n_steps = max(64, 512 // n_envs) if n_steps is None else int(n_steps)
+    if n_steps < 2:
+        raise ValueError(f"n_steps must be >= 2, got {n_steps}")
+    return dict(n_steps=n_steps, batch_size=min(64, n_steps * n_envs), n_epochs=10,
+                learning_rate=3e-4, gamma=0.98, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005,
+                policy_kwargs=dict(net_arch=[64, 64], log_std_init=-0.5))
+
+
+def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+    class Progress(BaseCallback):
+        """A tqdm bar over env steps; stops training past the wall-clock budget."""
+
+        def _on_training_start(self):
+            self.bar = tqdm(total=total, desc="PPO", unit="step", mininterval=5)
+            self.start = time.monotonic()
+
+        def _on_step(self):
+            self.bar.update(self.training_env.num_envs)
+            return minutes is None or time.monotonic() - self.start < 60 * minutes
+
+        def _on_training_end(self):
+            self.bar.close()
+
+    every = max(1, 10_000 // n_envs)
+    return [Progress(), CheckpointCallback(every, str(out / "checkpoints"), name_prefix="alpha_ppo")]
+
+
+def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = 1,
+          race_steps: int = 20, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
+          n_steps: int | None = None):
+    """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    from gne_racing_env.study.opponents import parse_population
+
+    if steps < 1 or n_envs < 1:
+        raise ValueError(f"steps and n_envs must be >= 1, got {steps}, {n_envs}")
+    parse_population(population)  # fail early on a bad name
+    torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
+    out.mkdir(parents=True, exist_ok=True)
+    thunks = [make_env(i, seed, population, k, race_steps) for i in range(n_envs)]
+    venv = SubprocVecEnv(thunks) if subprocess and n_envs > 1 else DummyVecEnv(thunks)
+    venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
+    hyper = ppo_kwargs(n_envs, n_steps)
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
+    model.set_logger(configure(str(out), ["csv"]))
+    start = time.monotonic()
+    callbacks = build_callbacks(steps, out, n_envs, minutes) if progress else None
+    try:
+        model.learn(total_timesteps=steps, callback=callbacks)
+    finally:
+        venv.close()
+    seconds = time.monotonic() - start
+    model.save(out / MODEL_NAME)
+    summary = {"steps_requested": steps, "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
+               "steps_per_second": round(model.num_timesteps / max(seconds, 1e-9), 2), "seed": seed,
+               "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
+               "ppo": {key: value for key, value in hyper.items() if key != "policy_kwargs"},
+               "net_arch": hyper["policy_kwargs"]["net_arch"]}
+    (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    return model, summary
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100_000, help="total env steps (decisions)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the envs (env i gets seed + i)")
+    parser.add_argument("--population", default="mixed", help="opponent population: mixed, gne, fixed or a "
+                                                              "comma-separated list of types")
+    parser.add_argument("--n-envs", type=int, default=2, help="parallel envs, one subprocess each (default 2)")
+    parser.add_argument("--k", type=int, default=1, help="race steps per alpha decision (default 1)")
+    parser.add_argument("--race-steps", type=int, default=20, help="race steps of 0.1 s per episode (default 20)")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 512 / n-envs)")
+    parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time")
+    parser.add_argument("--out", type=Path, default=Path("train/models"), help="output directory")
+    args = parser.parse_args(argv)
+    try:
+        _, summary = train(args.steps, args.seed, args.out, args.population, args.n_envs, args.k, args.race_steps,
+                           args.minutes, n_steps=args.n_steps)
+    except ValueError as exc:
+        print(f"train_alpha: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    print(f"saved {args.out / MODEL_NAME}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
