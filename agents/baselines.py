@@ -26,7 +26,7 @@ from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, as_track, closed_loop_game
+from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, closed_loop_game
 from .gne_mpc import GNEMPCAgent
 
 
