@@ -13,6 +13,9 @@ resampled too and counted (a GNE-MPC agent reports them as ``"contact"``). For e
   simulator, and the game is re-solved at the new state from the shifted solution
   (primal and dual) -- the receding-horizon situation of a GNE-MPC agent;
 - ``warm, cold retry``: what the agent does -- the warm solve, and a cold one if it fails;
+- ``warm, CasADi VM``: the same warm solve on a copy of the game whose MCP runs in CasADi's
+  virtual machine (``jit=False``) -- the speed-up of compiling the game to C, measured on
+  the same instances (the benchmark waits for the compile first, ~40 s once per machine);
 - ``MCP alone (lane-keeping start)``: the baseline, our MCP solver (``method="auto"``)
   from the constant-speed lane-keeping rollouts, no NLP.
 
@@ -80,9 +83,14 @@ def main(argv=None) -> int:
     built = time.perf_counter()
     game = RacingGame(track)
     built = time.perf_counter() - built
+    compile_wait = time.perf_counter()
+    compiled = game.gnep.compiled().mcp.wait_compiled()
+    compile_wait = time.perf_counter() - compile_wait
+    vm_game = RacingGame(track, jit=False)
     rng = np.random.default_rng(args.seed)
     opts = dict(alpha=args.alpha, tol=args.tol, time_limit=args.time_limit)
-    rows = {"cold": [], "warm": [], "warm, cold retry": [], "MCP alone (lane-keeping start)": []}
+    rows = {"cold": [], "warm": [], "warm, cold retry": [], "warm, CasADi VM": [],
+            "MCP alone (lane-keeping start)": []}
     failures = []
     overlapping = 0
     for i in tqdm(range(n), desc="racing solver bench"):
@@ -110,10 +118,13 @@ def main(argv=None) -> int:
             retry, wall, cpu = _timed(game.solve, nxt, **opts)
             spent += [retry.solve_time, wall, cpu]
         rows["warm, cold retry"].append((retry.converged, *spent, None, retry.iterations))
+        vm, wall, cpu = _timed(lambda: vm_game.solve(nxt, initial_guess=vm_game.shift(cold, nxt), **opts))
+        rows["warm, CasADi VM"].append(_record(vm, wall, cpu))
 
     base = np.median([r[1] for r in rows["MCP alone (lane-keeping start)"]]) * 1e3
     print(f"\nRacing game on track L: two cars, N = {game.horizon}, {game.gnep.compiled().mcp.n} MCP variables, "
-          f"alpha = {args.alpha}, tol = {args.tol:g}, seed {args.seed}; game built in {built:.1f} s; "
+          f"alpha = {args.alpha}, tol = {args.tol:g}, seed {args.seed}; game built in {built:.1f} s, "
+          f"{'compiled to C' if compiled else 'NOT compiled (CasADi VM)'} after {compile_wait:.0f} s more; "
           f"{overlapping} starts with centres closer than d_safe = {game.d_safe} m resampled\n")
     print("| start | instances | solved | median ms | p95 ms | max ms | call median ms | call median CPU ms "
           "| call p95 CPU ms | median iterations | certified | median / MCP alone |")

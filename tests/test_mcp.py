@@ -147,8 +147,9 @@ def test_jit_compiled_functions_agree_and_are_cached(tmp_path, monkeypatch):
 
 
 
-def test_default_jit_policy_compiles_mid_sized_sx_functions_only():
-    """``jit=None`` compiles SX functions within ``JIT_INSTRUCTIONS`` (and only with a compiler)."""
+def test_default_jit_policy_compiles_mid_sized_sx_functions_now_and_large_ones_in_the_background(monkeypatch):
+    """``jit=None``: SX functions within ``JIT_INSTRUCTIONS`` now, up to ``JIT_BACKGROUND_MAX``
+    in the background (unless ``GNE_RACING_JIT=small``), MX and tiny ones never."""
     import gne_racing_env.games.mcp as mcp_module
 
     x = ca.SX.sym("x", 60)
@@ -156,9 +157,72 @@ def test_default_jit_policy_compiles_mid_sized_sx_functions_only():
     mid = ca.Function("mid", [x], [ca.vertcat(*[ca.sin(x[i] * x[j]) for i in range(60) for j in range(i, 60)])])
     lo, hi = mcp_module.JIT_INSTRUCTIONS
     assert tiny.n_instructions() < lo <= mid.n_instructions() <= hi
-    assert not mcp_module.jit_pays([tiny])
-    assert mcp_module.jit_pays([mid]) == compiler_available()
-    assert not mcp_module.jit_pays([mid] * (hi // mid.n_instructions() + 1))  # too big to compile quickly
+    monkeypatch.setenv("GNE_RACING_JIT", "auto")
+    expected = "now" if compiler_available() else None
+    assert mcp_module.jit_mode([tiny]) is None
+    assert mcp_module.jit_mode([mid]) == expected
+    large = [mid] * (hi // mid.n_instructions() + 1)
+    assert mcp_module.jit_mode(large) == ("background" if compiler_available() else None)
+    assert mcp_module.jit_mode([mid] * (mcp_module.JIT_BACKGROUND_MAX // mid.n_instructions() + 1)) is None
     X = ca.MX.sym("X", 60)
-    assert not mcp_module.jit_pays([ca.Function("mx", [X], [ca.sin(X)])])
+    assert mcp_module.jit_mode([ca.Function("mx", [X], [ca.sin(X)])]) is None
+    monkeypatch.setenv("GNE_RACING_JIT", "small")
+    assert mcp_module.jit_mode([mid]) == expected and mcp_module.jit_mode(large) is None
+    monkeypatch.setenv("GNE_RACING_JIT", "off")
+    assert mcp_module.jit_mode([mid]) is None
+    monkeypatch.setenv("GNE_RACING_JIT", "fast")
+    with pytest.raises(ValueError, match="GNE_RACING_JIT"):
+        mcp_module.jit_mode([mid])
+    monkeypatch.setenv("GNE_RACING_JIT", "auto")
     assert not facchinei().compiled  # Example 1's few instructions stay in CasADi's virtual machine
+
+
+@pytest.fixture
+def background_only(tmp_path, monkeypatch):
+    """A private cache where every SX problem is compiled in the background."""
+    import gne_racing_env.games.mcp as mcp_module
+
+    monkeypatch.setattr(mcp_module, "CACHE_DIR", tmp_path)
+    monkeypatch.setattr(mcp_module, "JIT_INSTRUCTIONS", (0, 0))
+    monkeypatch.setenv("GNE_RACING_JIT", "auto")
+    return tmp_path
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_background_compile_swaps_in_the_library_and_caches_it(background_only):
+    plain = facchinei("fac_vm", jit=False)
+    first = facchinei("fac_bg")
+    assert first.wait_compiled(timeout=120) and first.compiled
+    assert [p.suffix for p in background_only.glob("fac_bg_*")] == [".so"]  # no marker, log or source left
+    z, th = np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5])
+    np.testing.assert_allclose(first.residual(z, th), plain.residual(z, th), rtol=1e-14)
+    np.testing.assert_allclose(first.jacobian(z, th).toarray(), plain.jacobian(z, th).toarray(), rtol=1e-14)
+    res = first.solve(th, np.zeros(3))
+    assert res.converged and res.z == pytest.approx([1 - 0.375, 0.375, 0.5], abs=1e-8)  # a = 3/4
+    assert facchinei("fac_bg").compiled  # the next instance loads the cached library at once
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_background_compile_failure_keeps_the_virtual_machine(background_only, monkeypatch):
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    mcp = facchinei("fac_broken")
+    assert not mcp.wait_compiled(timeout=60, poll=0.05) and not mcp.compiled
+    assert list(background_only.glob("fac_broken_*.failed")) and not list(background_only.glob("*.so"))
+    assert mcp.solve(np.array([1.0, 1.0]), np.zeros(3)).converged  # still solves, in CasADi's VM
+    assert not facchinei("fac_broken").wait_compiled(timeout=1)  # no second attempt
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_a_compile_running_elsewhere_is_waited_for_not_repeated(background_only):
+    import gne_racing_env.games.mcp as mcp_module
+
+    F, z, th = _facchinei_expressions()
+    functions = [ca.Function("fac_other_F", [z, th], [F]), ca.Function("fac_other_J", [z, th], [ca.jacobian(F, z)])]
+    lib = mcp_module.library_path(functions, "fac_other")
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    lib.with_suffix(".building").touch()  # another process is compiling it
+    job = mcp_module.BackgroundCompile(functions, "fac_other")
+    assert job.poll() is None and not job.failed
+    assert not list(background_only.glob("*.c"))  # no source written, no compiler started
+    mcp_module.compile_functions(functions, "fac_other")  # "the other process" finishes
+    assert job.poll() is not None

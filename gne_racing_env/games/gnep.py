@@ -106,9 +106,13 @@ class GNEP:
     >>> game.set_cost("P1", (x - 1) ** 2); game.set_cost("P2", (y - 0.5) ** 2)
     >>> game.add_shared_constraint(x + y - 1)
     >>> sol = game.solve(factors={"P1": 1.0, "P2": 3.0})     # x = 1 - a/2, a = 1/4
+
+    ``jit`` is :class:`~.mcp.ParametricMCP`'s: compile the MCP's ``F`` and Jacobian to C
+    (``None``: when it pays, large problems in the background).
     """
 
-    def __init__(self):
+    def __init__(self, jit: bool | None = None):
+        self.jit = jit
         self._players: dict[str, _Player] = {}
         self._params: dict[str, ca.SX] = {}
         self._shared: list[ca.SX] = []
@@ -378,7 +382,7 @@ class GNEP:
         lb = np.concatenate([*[p.lb for p in players], np.full(sum(n_eq), -np.inf),
                              np.zeros(sum(n_ineq) + m0)])
         ub = np.concatenate([*[p.ub for p in players], np.full(sum(n_eq) + sum(n_ineq) + m0, np.inf)])
-        mcp = ParametricMCP(F, z, theta, lb, ub)
+        mcp = ParametricMCP(F, z, theta, lb, ub, jit=self.jit)
         x_lb = np.concatenate([p.lb for p in players])
         x_ub = np.concatenate([p.ub for p in players])
         viol = [ca.fabs(ca.vertcat(*hs)), ca.vertcat(*gs), s,

@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -79,45 +81,145 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def compile_functions(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)) -> list[ca.Function]:
-    """The same functions compiled to C and loaded with ``ca.external``.
-
-    The shared library is cached in :data:`CACHE_DIR` under a hash of the generated source,
-    so the same problem compiles once per machine. Raises ``RuntimeError`` when compiling fails.
-    """
-    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+def library_path(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)) -> Path:
+    """Where the compiled ``functions`` live in :data:`CACHE_DIR`: keyed by a hash of their
+    serialized expression graphs, the compiler flags and the CasADi version."""
+    digest = hashlib.sha256(" ".join((ca.__version__, *flags)).encode())
     for f in functions:
+        digest.update(f.serialize().encode())
+    return CACHE_DIR / f"{name}_{digest.hexdigest()[:20]}.so"
+
+
+def _write_source(functions: list[ca.Function], lib: Path) -> Path:
+    """C source of ``functions`` (common subexpressions eliminated first: ~10% fewer
+    operations on the racing game) next to ``lib``; returns its path."""
+    cg = ca.CodeGenerator(f"{lib.stem}.c", {"with_header": False})
+    for f in functions:
+        if f.is_a("SXFunction"):
+            ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+            f = ca.Function(f.name(), ins, [ca.cse(out) for out in f.call(ins)], f.name_in(), f.name_out())
         cg.add(f)
-    with tempfile.TemporaryDirectory() as tmp:
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=CACHE_DIR) as tmp:
         cg.generate(tmp + os.sep)
-        source = Path(tmp, f"{name}.c").read_bytes()
-        key = hashlib.sha256(source + " ".join(flags).encode()).hexdigest()[:20]
-        lib = CACHE_DIR / f"{name}_{key}.so"
-        if not lib.exists():
-            CACHE_DIR.mkdir(parents=True, exist_ok=True)
-            partial = lib.with_suffix(f".{os.getpid()}.tmp")
-            cmd = [os.environ.get("CC", "gcc"), *flags, "-shared", "-fPIC", str(Path(tmp, f"{name}.c")),
-                   "-o", str(partial), "-lm"]
+        source = lib.with_suffix(f".{os.getpid()}.c")
+        os.replace(Path(tmp, f"{lib.stem}.c"), source)
+    return source
+
+
+def _compile_command(source: Path, lib: Path, flags: tuple[str, ...]) -> tuple[list[str], Path]:
+    """The compiler call building ``source`` into a partial file, and that file (renamed to
+    ``lib`` when complete, so a library in the cache is always whole)."""
+    partial = lib.with_suffix(f".{os.getpid()}.tmp")
+    return [os.environ.get("CC", "gcc"), *flags, "-shared", "-fPIC", str(source), "-o", str(partial), "-lm"], partial
+
+
+def compile_functions(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)) -> list[ca.Function]:
+    """The same functions compiled to C and loaded with ``ca.external`` (waits for the compiler).
+
+    The shared library is cached at :func:`library_path`, so the same problem compiles once
+    per machine. Raises ``RuntimeError`` when compiling fails.
+    """
+    lib = library_path(functions, name, flags)
+    if not lib.exists():
+        source = _write_source(functions, lib)
+        cmd, partial = _compile_command(source, lib, flags)
+        try:
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 raise RuntimeError(f"compiling {name} failed: {proc.stderr.strip()[:500]}")
             os.replace(partial, lib)
+        finally:
+            source.unlink(missing_ok=True)
+            partial.unlink(missing_ok=True)
     return [ca.external(f.name(), str(lib)) for f in functions]
 
 
-#: ``jit=None`` compiles when ``F`` and ``dF/dz`` together have this many CasADi instructions
-#: (lower, upper): below, compiling saves microseconds per solve for a gcc start; above,
-#: the one-time compile grows past a few seconds (~0.25 ms per instruction at ``-O1``).
+class BackgroundCompile:
+    """Compiles ``functions`` to :func:`library_path` in a detached process (it finishes even
+    if this one exits; ``flock`` makes the machine's background compiles take turns).
+
+    :meth:`poll` returns the compiled functions once the library exists (else ``None``);
+    :attr:`failed` says the compile failed (``<library>.failed``; the compiler's output is
+    kept in ``<library>.log``) or was killed. Several
+    processes asking for the same library start one compile between them: the first leaves
+    a ``<library>.building`` marker, the others wait for the library.
+    """
+
+    #: A marker older than this (s) is left over from a killed compile and is ignored.
+    STALE_MARKER = 1800.0
+
+    def __init__(self, functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)):
+        self.names = [f.name() for f in functions]
+        self.lib = library_path(functions, name, flags)
+        self.marker, self.log = self.lib.with_suffix(".building"), self.lib.with_suffix(".log")
+        self.failed_marker = self.lib.with_suffix(".failed")
+        if self.lib.exists() or self.failed_marker.exists() or self._building_elsewhere():
+            return
+        source = _write_source(functions, self.lib)
+        try:
+            fd = os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:  # another process won the race to start it
+            source.unlink(missing_ok=True)
+            return
+        os.close(fd)
+        cmd, partial = _compile_command(source, self.lib, flags)
+        q = " ".join(map(shlex.quote, cmd))
+        partial, lib, marker, failed, log = (shlex.quote(str(p)) for p in (partial, self.lib, self.marker,
+                                                                            self.failed_marker, self.log))
+        script = (f"if {q}; then mv -f {partial} {lib}; rm -f {log}; else touch {failed}; fi; "
+                  f"rm -f {partial} {marker} {shlex.quote(str(source))}")
+        lock = shutil.which("flock")
+        argv = [lock, str(CACHE_DIR / "compile.lock"), "sh", "-c", script] if lock else ["sh", "-c", script]
+        with open(self.log, "w") as log:
+            subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             start_new_session=True)
+
+    def _building_elsewhere(self) -> bool:
+        try:
+            return time.time() - self.marker.stat().st_mtime < self.STALE_MARKER
+        except FileNotFoundError:
+            return False
+
+    @property
+    def failed(self) -> bool:
+        return self.failed_marker.exists() or not (self.lib.exists() or self._building_elsewhere())
+
+    def poll(self) -> list[ca.Function] | None:
+        """The compiled functions if the library is ready, else ``None``."""
+        if not self.lib.exists():
+            return None
+        return [ca.external(n, str(self.lib)) for n in self.names]
+
+
+#: ``jit=None`` compiles ``F`` and ``dF/dz`` right away when together they have this many CasADi
+#: instructions (lower, upper): below, compiling saves microseconds per solve for a gcc start;
+#: above, the one-time compile grows past a few seconds (~0.25 ms per instruction at ``-O1``).
 JIT_INSTRUCTIONS = (2_000, 25_000)
+#: Up to this many instructions ``jit=None`` compiles in the background instead (the two-car
+#: racing game, ~140k: ~40 s and ~1.4 GB once per machine, then an 8x faster Jacobian).
+JIT_BACKGROUND_MAX = 200_000
+#: ``GNE_RACING_JIT``: ``auto`` (default, the policy above), ``small`` (never in the
+#: background: large problems stay in CasADi's virtual machine) or ``off`` (never compile).
+JIT_MODES = ("auto", "small", "off")
 
 
-def jit_pays(functions: list[ca.Function]) -> bool:
-    """Whether ``jit=None`` compiles ``functions``: SX functions with a total instruction count
-    within :data:`JIT_INSTRUCTIONS`, and a C compiler on ``PATH``."""
-    if not all(f.is_a("SXFunction") for f in functions):
-        return False
+def jit_mode(functions: list[ca.Function]) -> str | None:
+    """How ``jit=None`` treats ``functions``: ``"now"``, ``"background"`` or ``None`` (CasADi's
+    virtual machine). Only SX functions with a C compiler on ``PATH`` are compiled; the sizes
+    are :data:`JIT_INSTRUCTIONS` and :data:`JIT_BACKGROUND_MAX`; ``GNE_RACING_JIT`` (one of
+    :data:`JIT_MODES`) narrows the policy. Raises ``ValueError`` on an unknown mode."""
+    mode = os.environ.get("GNE_RACING_JIT", "auto").strip().lower() or "auto"
+    if mode not in JIT_MODES:
+        raise ValueError(f"GNE_RACING_JIT must be one of {', '.join(JIT_MODES)}, got {mode!r}")
+    if mode == "off" or not all(f.is_a("SXFunction") for f in functions) or not compiler_available():
+        return None
     total = sum(f.n_instructions() for f in functions)
-    return JIT_INSTRUCTIONS[0] <= total <= JIT_INSTRUCTIONS[1] and compiler_available()
+    if JIT_INSTRUCTIONS[0] <= total <= JIT_INSTRUCTIONS[1]:
+        return "now"
+    if mode == "auto" and JIT_INSTRUCTIONS[1] < total <= JIT_BACKGROUND_MAX:
+        return "background"
+    return None
 
 
 class ParametricMCP:
@@ -130,13 +232,14 @@ class ParametricMCP:
     lb, ub : bounds (``None`` = unbounded; scalars broadcast; ``-inf``/``inf`` allowed).
     name : a name for the CasADi functions (and compiled artefacts).
     jit : compile ``F`` and ``dF/dz`` (what the solvers call) to C, cached on disk.
-        ``True``: always (``RuntimeError`` if compiling fails); ``False``: never (CasADi's
-        virtual machine); ``None`` (default): when :func:`jit_pays` says so (SX, a C
-        compiler, :data:`JIT_INSTRUCTIONS` bounds), silently keeping the virtual machine if
-        compiling fails. Measured on the 50-variable lane change (11k instructions): the
-        Jacobian 2.2 us compiled vs 60 us (half of a cold solve), a one-time 2-4 s compile;
-        on the racing game (a 227k-instruction Jacobian) ``gcc -O0`` needed 115 s for a
-        ~10% faster Jacobian and ``-O1`` minutes and gigabytes, hence the upper bound.
+        ``True``: now, whatever the size (``RuntimeError`` if compiling fails); ``False``:
+        never (CasADi's virtual machine); ``None`` (default): as :func:`jit_mode` says --
+        mid-sized problems now (the 50-variable lane change, 11k instructions: Jacobian
+        2.2 us compiled vs 60 us, a one-time 2-4 s compile), large ones in the background
+        (:class:`BackgroundCompile`; the racing game, 140k instructions: Jacobian 81 us vs
+        650 us after a one-time ~40 s compile) while the virtual machine serves the solves
+        until the library is ready; a failed compile silently keeps the virtual machine.
+        :attr:`compiled` says which one runs; :meth:`wait_compiled` blocks for it.
 
     Evaluation is not thread-safe (one set of buffers per instance).
     """
@@ -164,21 +267,45 @@ class ParametricMCP:
         functions = [ca.Function(f"{name}_F", [z, theta], [ca.densify(F)]),
                      ca.Function(f"{name}_J", [z, theta], [J]),
                      ca.Function(f"{name}_P", [z, theta], [P])]
-        self.compiled = False
-        if jit or (jit is None and jit_pays(functions[:2])):
+        self.compiled, self._background = False, None
+        mode = "now" if jit else (jit_mode(functions[:2]) if jit is None else None)
+        if mode == "now":
             try:
                 functions[:2] = compile_functions(functions[:2], name)
                 self.compiled = True
             except RuntimeError:
                 if jit:
                     raise
+        elif mode == "background":
+            self._background = BackgroundCompile(functions[:2], name)
         self._F, self._J, self._P = (_BufferedFunction(f) for f in functions)
+        self._adopt_compiled()
         self._J_indptr = np.asarray(pattern.colind(), dtype=np.int32)
         self._J_indices = np.asarray(pattern.row(), dtype=np.int32)
         sP = P.sparsity()
         self._P_indptr = np.asarray(sP.colind(), dtype=np.int32)
         self._P_indices = np.asarray(sP.row(), dtype=np.int32)
         self._raw = None
+
+    def _adopt_compiled(self) -> None:
+        """Switch ``F`` and ``dF/dz`` to the background-compiled library once it is ready."""
+        if self._background is None:
+            return
+        functions = self._background.poll()
+        if functions is not None:
+            self._F, self._J = _BufferedFunction(functions[0]), _BufferedFunction(functions[1])
+            self.compiled, self._background = True, None
+        elif self._background.failed:
+            self._background = None
+
+    def wait_compiled(self, timeout: float = 600.0, poll: float = 0.5) -> bool:
+        """Wait up to ``timeout`` s for a background compile; returns :attr:`compiled`."""
+        deadline = time.monotonic() + timeout
+        self._adopt_compiled()
+        while self._background is not None and time.monotonic() < deadline:
+            time.sleep(poll)
+            self._adopt_compiled()
+        return self.compiled
 
     # -- construction from numpy -------------------------------------------------------------
     @classmethod
@@ -190,7 +317,7 @@ class ParametricMCP:
         if n is None:
             n = max(np.size(lb), np.size(ub))
         self = cls.__new__(cls)
-        self.n, self.n_theta, self.name, self.compiled = int(n), 0, "mcp", False
+        self.n, self.n_theta, self.name, self.compiled, self._background = int(n), 0, "mcp", False, None
         self.lb, self.ub = check_bounds(lb, ub, self.n)
         self._raw = (F, J)
         return self
@@ -268,6 +395,7 @@ class ParametricMCP:
                 raise ValueError("warm_start=True needs z0")
             z0 = np.zeros(self.n)
         z0 = check_point(z0, self.n, "z0")
+        self._adopt_compiled()
         fun, jac = self._bind(theta)
         return solve_mcp(fun, jac, self.lb, self.ub, z0, method=method, tol=tol, max_iter=max_iter,
                          time_limit=time_limit, warm_start=warm_start, **options)

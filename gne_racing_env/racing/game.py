@@ -104,11 +104,14 @@ class RacingGame:
         substeps: RK4 sub-steps per step in the prediction model.
         lane_margin: clearance (m) the predicted car bodies keep from the track edges
             (default 0: the paper's game; closed-loop agents keep a margin, see :mod:`agents.base`).
+        jit: compile the game's MCP to C (:class:`~gne_racing_env.games.mcp.ParametricMCP`;
+            default ``None``: in the background, once per machine and configuration, ~40 s
+            for two cars; the solves use CasADi's virtual machine until it is ready).
     """
 
     def __init__(self, track: Track, n_cars: int = 2, horizon: int = 10, dt: float = 0.1, beta: float = 0.1,
                  d_safe: float = 0.4, vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
-                 substeps: int = 1, lane_margin: float = 0.0):
+                 substeps: int = 1, lane_margin: float = 0.0, jit: bool | None = None):
         if not isinstance(track, Track):
             raise ValueError(f"track must be a Track, got {type(track).__name__}")
         if isinstance(n_cars, bool) or not isinstance(n_cars, (int, np.integer)) or n_cars < 2:
@@ -124,10 +127,10 @@ class RacingGame:
                      for name, p in zip(self.players, self.vehicle_params)}
         self.pairs = list(combinations(self.players, 2))
         self._potential = None
-        self.gnep = self._build()
+        self.gnep = self._build(jit)
 
-    def _build(self) -> GNEP:
-        game = GNEP()
+    def _build(self, jit: bool | None) -> GNEP:
+        game = GNEP(jit)
         z = {name: game.add_player(name, car.size) for name, car in self.cars.items()}
         x0 = {name: game.add_parameter(f"x0_{name}", 6) for name in self.players}
         for name, car in self.cars.items():
