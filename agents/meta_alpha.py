@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gne_racing_env.envs.alpha_select import AlphaObserver, action_to_alpha
+from gne_racing_env.envs.alpha_select import RACE_STEPS, AlphaObserver, action_to_alpha
 
 from .gne_mpc import GNEMPCAgent
 
@@ -44,7 +44,7 @@ class MetaAlphaAgent(GNEMPCAgent):
     """
 
     def __init__(self, model_path: str | Path | None = None, agent_id: str = "car_0", track="L", k: int = 1,
-                 steps: int = 20, opponent: str = "car_1", model=None, **kwargs):
+                 steps: int = RACE_STEPS, opponent: str = "car_1", model=None, **kwargs):
         if "alpha" in kwargs:
             raise ValueError("MetaAlphaAgent takes its alpha from the policy; do not pass alpha")
         for name, value in (("k", k), ("steps", steps)):

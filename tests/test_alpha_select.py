@@ -8,14 +8,14 @@ import gne_racing_env.envs  # noqa: F401  (registers AlphaSelect-v0)
 from gne_racing_env.envs.alpha_select import (ALPHA_MAX, ALPHA_MIN, CRASH_PENALTY, EMA_WEIGHT, OBS_DIM, WIN_REWARD,
                                               AlphaObserver, AlphaSelectEnv, action_to_alpha, alpha_to_action)
 from gne_racing_env.racing.track import make_track
-from gne_racing_env.study.opponents import (ALPHA_RANGES, OPPONENT_TYPES, SWITCH_STEPS, OpponentSpec,
-                                            parse_population, sample_opponent)
+from gne_racing_env.study.opponents import (ALPHA_RANGES, OPPONENT_TYPES, OpponentSpec,
+                                            parse_population, sample_opponent, switch_steps)
 from gne_racing_env.study.race import signed_gap
 
 
 @pytest.fixture(scope="module")
 def env():
-    e = gymnasium.make("AlphaSelect-v0").unwrapped
+    e = gymnasium.make("AlphaSelect-v0", steps=20).unwrapped  # short races keep the suite fast
     yield e
     e.close()
 
@@ -86,23 +86,27 @@ def test_population_names_and_errors():
             parse_population(bad)
 
 
-def test_sampled_opponents_stay_in_their_ranges():
+@pytest.mark.parametrize("race_steps", [20, 60])
+def test_sampled_opponents_stay_in_their_ranges(race_steps):
     rng = np.random.default_rng(0)
-    seen = set()
+    seen, switches = set(), set()
     for _ in range(300):
-        spec = sample_opponent(rng)
+        spec = sample_opponent(rng, race_steps=race_steps)
         seen.add(spec.kind)
         if spec.kind in ALPHA_RANGES:
             lo, hi = ALPHA_RANGES[spec.kind]
             assert lo <= spec.alpha <= hi and spec.alpha_after == spec.alpha and spec.switch_step is None
         elif spec.kind == "switching":
-            assert SWITCH_STEPS[0] <= spec.switch_step <= SWITCH_STEPS[1]
+            switches.add(spec.switch_step)
             assert (spec.alpha < 1) != (spec.alpha_after < 1)  # aggressive <-> yielding
             assert spec.alpha_at(spec.switch_step - 1) == spec.alpha
             assert spec.alpha_at(spec.switch_step) == spec.alpha_after
         else:
             assert np.isnan(spec.alpha)
     assert seen == set(OPPONENT_TYPES)
+    first, last = switch_steps(race_steps)
+    assert (first, last) == {20: (6, 14), 60: (18, 42)}[race_steps]
+    assert min(switches) >= first and max(switches) <= last and len(switches) > (last - first) // 2
     a = [sample_opponent(np.random.default_rng(5)) for _ in range(3)]
     assert a[0] == a[1] == a[2]
 

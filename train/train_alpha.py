@@ -21,6 +21,8 @@ from pathlib import Path
 import gymnasium
 from tqdm import tqdm
 
+from gne_racing_env.envs.alpha_select import RACE_STEPS
+
 MODEL_NAME = "alpha_ppo.zip"
 
 
@@ -46,7 +48,7 @@ def ppo_kwargs(n_envs: int, n_steps: int | None = None) -> dict:
     if n_steps < 2:
         raise ValueError(f"n_steps must be >= 2, got {n_steps}")
     return dict(n_steps=n_steps, batch_size=min(64, n_steps * n_envs), n_epochs=10,
-                learning_rate=3e-4, gamma=0.98, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005,
+                learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005,
                 policy_kwargs=dict(net_arch=[64, 64], log_std_init=-0.5))
 
 
@@ -72,7 +74,7 @@ def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
 
 
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = 1,
-          race_steps: int = 20, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
+          race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None):
     """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``."""
     import torch
@@ -118,7 +120,8 @@ def main(argv=None) -> int:
                                                               "comma-separated list of types")
     parser.add_argument("--n-envs", type=int, default=2, help="parallel envs, one subprocess each (default 2)")
     parser.add_argument("--k", type=int, default=1, help="race steps per alpha decision (default 1)")
-    parser.add_argument("--race-steps", type=int, default=20, help="race steps of 0.1 s per episode (default 20)")
+    parser.add_argument("--race-steps", type=int, default=RACE_STEPS,
+                        help=f"race steps of 0.1 s per episode (default {RACE_STEPS})")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 512 / n-envs)")
     parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time")
     parser.add_argument("--out", type=Path, default=Path("train/models"), help="output directory")

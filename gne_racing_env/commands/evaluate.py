@@ -9,14 +9,14 @@ from gne_racing_env.cli import command
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    from gne_racing_env.study.evaluate import DEFAULT_MODEL, FIXED_ALPHAS
+    from gne_racing_env.study.evaluate import DEFAULT_MODEL, FIXED_ALPHAS, RACE_STEPS
 
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained policy .zip (default: shipped)")
     parser.add_argument("--episodes", type=int, default=100, help="held-out races (default 100)")
     parser.add_argument("--seed", type=int, default=1000, help="seed of the held-out races (default 1000)")
     parser.add_argument("--population", default="mixed", help="opponent types: mixed, gne, fixed or a list")
     parser.add_argument("--alphas", type=float, nargs="+", default=list(FIXED_ALPHAS), help="fixed alphas to race")
-    parser.add_argument("--steps", type=int, default=20, help="race steps of 0.1 s (default 20)")
+    parser.add_argument("--steps", type=int, default=RACE_STEPS, help=f"race steps of 0.1 s (default {RACE_STEPS})")
     parser.add_argument("--k", type=int, default=1, help="race steps per policy decision (as trained; default 1)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")

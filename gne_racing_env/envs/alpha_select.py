@@ -39,7 +39,9 @@ over the decision's race steps; at the end of the race ``+WIN_REWARD`` for a win
 ahead, no contact, on the track) and ``-WIN_REWARD`` otherwise; ``-CRASH_PENALTY`` more when
 the ego touches the opponent or leaves the track (the episode then ends at once).
 
-**Episode**: ``steps`` race steps (default 20 = 2 s, the paper's race), i.e.
+**Episode**: ``steps`` race steps (default :data:`RACE_STEPS` = 60, 6 s: from the paper's
+starts the 2 s race of the paper cannot be won by any alpha -- see the README's Monte Carlo
+section -- while 6 s races leave about a fifth of them to play for), i.e.
 ``ceil(steps / k)`` decisions; it *terminates* at the end of the race (the time left is
 observed, so this is a true terminal state) or at an ego crash / off-track.
 
@@ -65,6 +67,8 @@ from .racing_env import parallel_env
 
 ALPHA_MIN, ALPHA_MAX = 0.02, 50.0
 OBS_DIM = 16
+#: Default race length in steps of 0.1 s (6 s).
+RACE_STEPS = 60
 LOOKAHEAD = (0.5, 1.0, 2.0)
 EMA_WEIGHT = 0.5
 WIN_REWARD = 1.0
@@ -158,7 +162,7 @@ class AlphaSelectEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, track: Track | str = "L", k: int = 1, steps: int = 20, population="mixed",
+    def __init__(self, track: Track | str = "L", k: int = 1, steps: int = RACE_STEPS, population="mixed",
                  v_max=PAPER_MC_V_MAX, render_mode: str | None = None):
         for name, value in (("k", k), ("steps", steps)):
             if isinstance(value, bool) or int(value) != value or value < 1:
@@ -185,7 +189,7 @@ class AlphaSelectEnv(gymnasium.Env):
         options = options or {}
         spec = options.get("opponent")
         if spec is None:
-            spec = sample_opponent(self.np_random, self.population)
+            spec = sample_opponent(self.np_random, self.population, self.steps)
         elif not isinstance(spec, OpponentSpec):
             raise ValueError(f"options['opponent'] must be an OpponentSpec, got {type(spec).__name__}")
         start = options.get("initial_states")

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..envs.alpha_select import RACE_STEPS
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
 from .opponents import OPPONENT_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
@@ -50,7 +51,7 @@ class EvalConfig:
     population: str = "mixed"
     alphas: tuple[float, ...] = FIXED_ALPHAS
     track: str = "L"
-    steps: int = 20
+    steps: int = RACE_STEPS
     k: int = 1
     v_max: tuple[float, float] = PAPER_MC_V_MAX
 
@@ -92,7 +93,7 @@ def sample_cases(config: EvalConfig) -> list[Case]:
     rng = np.random.default_rng(config.seed)
     cases = []
     for i in range(config.episodes):
-        spec = sample_opponent(rng, (types[i % len(types)],))
+        spec = sample_opponent(rng, (types[i % len(types)],), config.steps)
         cases.append(Case(i, spec, sample_paper_mc(track, rng)))
     return cases
 

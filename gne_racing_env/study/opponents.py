@@ -10,7 +10,9 @@ normalized, ``> 1`` yielding). The types (:data:`OPPONENT_TYPES`):
 ``normalized``  GNE-MPC, fixed ``alpha ~ logU[0.5, 2]``
 ``yielding``    GNE-MPC, fixed ``alpha ~ logU[3, 20]``
 ``switching``   GNE-MPC that starts aggressive (``logU[0.05, 0.3]``) and turns yielding
-                (``logU[3, 20]``) at step ``U{6..14}``, or the reverse (a fair coin)
+                (``logU[3, 20]``) at a step drawn uniformly from 30-70 % of the race
+                (:data:`SWITCH_WINDOW`; steps 6..14 of a 20-step race), or the reverse
+                (a fair coin)
 ``blind``       the opponent-blind MPC baseline (:class:`agents.BlindMPCAgent`)
 =============  ==================================================================
 
@@ -28,8 +30,14 @@ OPPONENT_TYPES = ("aggressive", "normalized", "yielding", "switching", "blind")
 #: Named populations for ``--population``; a comma-separated list of types works too.
 POPULATIONS = {"mixed": OPPONENT_TYPES, "gne": ("aggressive", "normalized", "yielding"),
                "fixed": ("aggressive", "normalized", "yielding", "blind")}
-#: Steps (of 0.1 s) at which a switching opponent may change its alpha (inclusive).
-SWITCH_STEPS = (6, 14)
+#: Fractions of the race between which a switching opponent changes its alpha (inclusive).
+SWITCH_WINDOW = (0.3, 0.7)
+
+
+def switch_steps(race_steps: int) -> tuple[int, int]:
+    """First and last step (inclusive, 0-based) at which a switching opponent may change its
+    alpha in a race of ``race_steps`` steps: :data:`SWITCH_WINDOW` of it, rounded."""
+    return round(SWITCH_WINDOW[0] * race_steps), round(SWITCH_WINDOW[1] * race_steps)
 
 
 @dataclass(frozen=True)
@@ -68,16 +76,18 @@ def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
     return float(np.exp(rng.uniform(np.log(low), np.log(high))))
 
 
-def sample_opponent(rng: np.random.Generator, population=OPPONENT_TYPES) -> OpponentSpec:
-    """Draw an opponent: a type uniformly from ``population``, then its alphas (module docstring)."""
+def sample_opponent(rng: np.random.Generator, population=OPPONENT_TYPES, race_steps: int = 20) -> OpponentSpec:
+    """Draw an opponent: a type uniformly from ``population``, then its alphas and, if it
+    switches, its switch step within a race of ``race_steps`` steps (module docstring)."""
     types = parse_population(population)
     kind = types[int(rng.integers(len(types)))]
     if kind == "blind":
         return OpponentSpec("blind")
     if kind == "switching":
         first, second = ("aggressive", "yielding") if rng.uniform() < 0.5 else ("yielding", "aggressive")
+        first_step, last_step = switch_steps(race_steps)
         return OpponentSpec(kind, _log_uniform(rng, *ALPHA_RANGES[first]), _log_uniform(rng, *ALPHA_RANGES[second]),
-                            int(rng.integers(SWITCH_STEPS[0], SWITCH_STEPS[1] + 1)))
+                            int(rng.integers(first_step, last_step + 1)))
     alpha = _log_uniform(rng, *ALPHA_RANGES[kind])
     return OpponentSpec(kind, alpha, alpha)
 
