@@ -192,7 +192,7 @@ def background_only(tmp_path, monkeypatch):
 def test_background_compile_swaps_in_the_library_and_caches_it(background_only):
     plain = facchinei("fac_vm", jit=False)
     first = facchinei("fac_bg")
-    assert first.wait_compiled(timeout=120) and first.compiled
+    assert first.wait_compiled(timeout=120) and first.compiled and not first.compiling
     assert [p.suffix for p in background_only.glob("fac_bg_*")] == [".so"]  # no marker, log or source left
     z, th = np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5])
     np.testing.assert_allclose(first.residual(z, th), plain.residual(z, th), rtol=1e-14)
@@ -206,7 +206,7 @@ def test_background_compile_swaps_in_the_library_and_caches_it(background_only):
 def test_background_compile_failure_keeps_the_virtual_machine(background_only, monkeypatch):
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
     mcp = facchinei("fac_broken")
-    assert not mcp.wait_compiled(timeout=60, poll=0.05) and not mcp.compiled
+    assert not mcp.wait_compiled(timeout=60, poll=0.05) and not mcp.compiled and not mcp.compiling
     assert list(background_only.glob("fac_broken_*.failed")) and not list(background_only.glob("*.so"))
     assert mcp.solve(np.array([1.0, 1.0]), np.zeros(3)).converged  # still solves, in CasADi's VM
     assert not facchinei("fac_broken").wait_compiled(timeout=1)  # no second attempt

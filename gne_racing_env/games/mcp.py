@@ -298,6 +298,12 @@ class ParametricMCP:
         elif self._background.failed:
             self._background = None
 
+    @property
+    def compiling(self) -> bool:
+        """Whether a background compile is still on its way (:attr:`compiled` is ``False`` meanwhile)."""
+        self._adopt_compiled()
+        return self._background is not None
+
     def wait_compiled(self, timeout: float = 600.0, poll: float = 0.5) -> bool:
         """Wait up to ``timeout`` s for a background compile; returns :attr:`compiled`."""
         deadline = time.monotonic() + timeout
