@@ -226,3 +226,15 @@ def test_a_compile_running_elsewhere_is_waited_for_not_repeated(background_only)
     assert not list(background_only.glob("*.c"))  # no source written, no compiler started
     mcp_module.compile_functions(functions, "fac_other")  # "the other process" finishes
     assert job.poll() is not None
+
+def test_an_unwritable_cache_keeps_the_virtual_machine(tmp_path, monkeypatch):
+    import gne_racing_env.games.mcp as mcp_module
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    monkeypatch.setattr(mcp_module, "CACHE_DIR", blocker / "cache")
+    monkeypatch.setattr(mcp_module, "JIT_INSTRUCTIONS", (0, 0))
+    monkeypatch.setenv("GNE_RACING_JIT", "auto")
+    mcp = facchinei("fac_nowhere")
+    assert not mcp.wait_compiled(timeout=1) and not mcp.compiled
+    assert mcp.solve(np.array([1.0, 1.0]), np.zeros(3)).converged

@@ -18,6 +18,7 @@ Example (PATH's 4x4 LCP)::
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shlex
@@ -141,9 +142,9 @@ class BackgroundCompile:
 
     :meth:`poll` returns the compiled functions once the library exists (else ``None``);
     :attr:`failed` says the compile failed (``<library>.failed``; the compiler's output is
-    kept in ``<library>.log``) or was killed. Several
-    processes asking for the same library start one compile between them: the first leaves
-    a ``<library>.building`` marker, the others wait for the library.
+    kept in ``<library>.log``), was killed, or could not start (e.g. an unwritable cache).
+    Several processes asking for the same library start one compile between them: the
+    first leaves a ``<library>.building`` marker, the others wait for the library.
     """
 
     #: A marker older than this (s) is left over from a killed compile and is ignored.
@@ -154,8 +155,14 @@ class BackgroundCompile:
         self.lib = library_path(functions, name, flags)
         self.marker, self.log = self.lib.with_suffix(".building"), self.lib.with_suffix(".log")
         self.failed_marker = self.lib.with_suffix(".failed")
-        if self.lib.exists() or self.failed_marker.exists() or self._building_elsewhere():
-            return
+        if not (self.lib.exists() or self.failed_marker.exists() or self._building_elsewhere()):
+            try:
+                self._start(functions, flags)
+            except OSError:  # no cache to write to: nothing runs, so `failed` holds
+                with contextlib.suppress(OSError):
+                    self.marker.unlink()
+
+    def _start(self, functions: list[ca.Function], flags: tuple[str, ...]) -> None:
         source = _write_source(functions, self.lib)
         try:
             fd = os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
@@ -178,7 +185,7 @@ class BackgroundCompile:
     def _building_elsewhere(self) -> bool:
         try:
             return time.time() - self.marker.stat().st_mtime < self.STALE_MARKER
-        except FileNotFoundError:
+        except OSError:
             return False
 
     @property
@@ -273,7 +280,7 @@ class ParametricMCP:
             try:
                 functions[:2] = compile_functions(functions[:2], name)
                 self.compiled = True
-            except RuntimeError:
+            except (RuntimeError, OSError):  # the compiler failed, or no cache to write to
                 if jit:
                     raise
         elif mode == "background":
