@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from gne_racing_env.games.mcp import ParametricMCP, compiler_available
+from gne_racing_env.games.jit import compiler_available
+from gne_racing_env.games.mcp import ParametricMCP
 from gne_racing_env.games.solvers.problems import path_lcp
 
 
@@ -133,9 +134,9 @@ def test_bad_construction_raises_value_error():
 
 @pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 def test_jit_compiled_functions_agree_and_are_cached(tmp_path, monkeypatch):
-    import gne_racing_env.games.mcp as mcp_module
+    from gne_racing_env.games import jit as jit_module
 
-    monkeypatch.setattr(mcp_module, "CACHE_DIR", tmp_path)
+    monkeypatch.setattr(jit_module, "CACHE_DIR", tmp_path)
     plain = facchinei("fac_plain")
     compiled = facchinei("fac_jit", jit=True)
     assert compiled.compiled and len(list(tmp_path.glob("fac_jit_*.so"))) == 1
@@ -150,29 +151,29 @@ def test_jit_compiled_functions_agree_and_are_cached(tmp_path, monkeypatch):
 def test_default_jit_policy_compiles_mid_sized_sx_functions_now_and_large_ones_in_the_background(monkeypatch):
     """``jit=None``: SX functions within ``JIT_INSTRUCTIONS`` now, up to ``JIT_BACKGROUND_MAX``
     in the background (unless ``GNE_RACING_JIT=small``), MX and tiny ones never."""
-    import gne_racing_env.games.mcp as mcp_module
+    from gne_racing_env.games import jit as jit_module
 
     x = ca.SX.sym("x", 60)
     tiny = ca.Function("tiny", [x], [ca.sumsqr(x)])
     mid = ca.Function("mid", [x], [ca.vertcat(*[ca.sin(x[i] * x[j]) for i in range(60) for j in range(i, 60)])])
-    lo, hi = mcp_module.JIT_INSTRUCTIONS
+    lo, hi = jit_module.JIT_INSTRUCTIONS
     assert tiny.n_instructions() < lo <= mid.n_instructions() <= hi
     monkeypatch.setenv("GNE_RACING_JIT", "auto")
     expected = "now" if compiler_available() else None
-    assert mcp_module.jit_mode([tiny]) is None
-    assert mcp_module.jit_mode([mid]) == expected
+    assert jit_module.jit_mode([tiny]) is None
+    assert jit_module.jit_mode([mid]) == expected
     large = [mid] * (hi // mid.n_instructions() + 1)
-    assert mcp_module.jit_mode(large) == ("background" if compiler_available() else None)
-    assert mcp_module.jit_mode([mid] * (mcp_module.JIT_BACKGROUND_MAX // mid.n_instructions() + 1)) is None
+    assert jit_module.jit_mode(large) == ("background" if compiler_available() else None)
+    assert jit_module.jit_mode([mid] * (jit_module.JIT_BACKGROUND_MAX // mid.n_instructions() + 1)) is None
     X = ca.MX.sym("X", 60)
-    assert mcp_module.jit_mode([ca.Function("mx", [X], [ca.sin(X)])]) is None
+    assert jit_module.jit_mode([ca.Function("mx", [X], [ca.sin(X)])]) is None
     monkeypatch.setenv("GNE_RACING_JIT", "small")
-    assert mcp_module.jit_mode([mid]) == expected and mcp_module.jit_mode(large) is None
+    assert jit_module.jit_mode([mid]) == expected and jit_module.jit_mode(large) is None
     monkeypatch.setenv("GNE_RACING_JIT", "off")
-    assert mcp_module.jit_mode([mid]) is None
+    assert jit_module.jit_mode([mid]) is None
     monkeypatch.setenv("GNE_RACING_JIT", "fast")
     with pytest.raises(ValueError, match="GNE_RACING_JIT"):
-        mcp_module.jit_mode([mid])
+        jit_module.jit_mode([mid])
     monkeypatch.setenv("GNE_RACING_JIT", "auto")
     assert not facchinei().compiled  # Example 1's few instructions stay in CasADi's virtual machine
 
@@ -180,10 +181,10 @@ def test_default_jit_policy_compiles_mid_sized_sx_functions_now_and_large_ones_i
 @pytest.fixture
 def background_only(tmp_path, monkeypatch):
     """A private cache where every SX problem is compiled in the background."""
-    import gne_racing_env.games.mcp as mcp_module
+    from gne_racing_env.games import jit as jit_module
 
-    monkeypatch.setattr(mcp_module, "CACHE_DIR", tmp_path)
-    monkeypatch.setattr(mcp_module, "JIT_INSTRUCTIONS", (0, 0))
+    monkeypatch.setattr(jit_module, "CACHE_DIR", tmp_path)
+    monkeypatch.setattr(jit_module, "JIT_INSTRUCTIONS", (0, 0))
     monkeypatch.setenv("GNE_RACING_JIT", "auto")
     return tmp_path
 
@@ -214,26 +215,26 @@ def test_background_compile_failure_keeps_the_virtual_machine(background_only, m
 
 @pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 def test_a_compile_running_elsewhere_is_waited_for_not_repeated(background_only):
-    import gne_racing_env.games.mcp as mcp_module
+    from gne_racing_env.games import jit as jit_module
 
     F, z, th = _facchinei_expressions()
     functions = [ca.Function("fac_other_F", [z, th], [F]), ca.Function("fac_other_J", [z, th], [ca.jacobian(F, z)])]
-    lib = mcp_module.library_path(functions, "fac_other")
+    lib = jit_module.library_path(functions, "fac_other")
     lib.parent.mkdir(parents=True, exist_ok=True)
     lib.with_suffix(".building").touch()  # another process is compiling it
-    job = mcp_module.BackgroundCompile(functions, "fac_other")
+    job = jit_module.BackgroundCompile(functions, "fac_other")
     assert job.poll() is None and not job.failed
     assert not list(background_only.glob("*.c"))  # no source written, no compiler started
-    mcp_module.compile_functions(functions, "fac_other")  # "the other process" finishes
+    jit_module.compile_functions(functions, "fac_other")  # "the other process" finishes
     assert job.poll() is not None
 
 def test_an_unwritable_cache_keeps_the_virtual_machine(tmp_path, monkeypatch):
-    import gne_racing_env.games.mcp as mcp_module
+    from gne_racing_env.games import jit as jit_module
 
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    monkeypatch.setattr(mcp_module, "CACHE_DIR", blocker / "cache")
-    monkeypatch.setattr(mcp_module, "JIT_INSTRUCTIONS", (0, 0))
+    monkeypatch.setattr(jit_module, "CACHE_DIR", blocker / "cache")
+    monkeypatch.setattr(jit_module, "JIT_INSTRUCTIONS", (0, 0))
     monkeypatch.setenv("GNE_RACING_JIT", "auto")
     mcp = facchinei("fac_nowhere")
     assert not mcp.wait_compiled(timeout=1) and not mcp.compiled
