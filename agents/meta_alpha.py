@@ -9,6 +9,7 @@ then it plays the GNE-MPC step with that alpha. Works in ``parallel_env`` loops 
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,13 @@ def load_policy(model_path: str | Path):
     return PPO.load(path, device="cpu")
 
 
+def training_summary(model_path: str | Path) -> dict:
+    """What ``train/train_alpha.py`` wrote beside the policy (``<model>.json``: its ``k``,
+    ``race_steps``, PPO settings, ...), or ``{}`` when there is none."""
+    path = Path(model_path).with_suffix(".json")
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
 class MetaAlphaAgent(GNEMPCAgent):
     """GNE-MPC agent whose alpha comes from a trained policy every ``k`` steps.
 
@@ -35,18 +43,21 @@ class MetaAlphaAgent(GNEMPCAgent):
         model_path: the policy ``.zip`` (or pass an already loaded ``model``).
         agent_id: own car (the ego the policy was trained as, ``car_0``); opponent: the other car.
         track: a :class:`Track` or a built-in name.
-        k: steps between alpha decisions (as the env's ``k``); steps: the race length in steps
-            (the observation's time left is ``1 - t / steps``).
+        k: steps between alpha decisions (the env's ``k``); default: the ``k`` the policy was
+            trained with (:func:`training_summary`), else 1.
+        steps: the race length in steps (the observation's time left is ``1 - t / steps``).
         model: a loaded SB3 model to use instead of ``model_path`` (agents can share one).
         **kwargs: passed to :class:`GNEMPCAgent` (``vehicle_params``, ``game``, ...).
 
     ``alphas`` lists the alpha used at every step of the current race.
     """
 
-    def __init__(self, model_path: str | Path | None = None, agent_id: str = "car_0", track="L", k: int = 1,
+    def __init__(self, model_path: str | Path | None = None, agent_id: str = "car_0", track="L", k: int | None = None,
                  steps: int = RACE_STEPS, opponent: str = "car_1", model=None, **kwargs):
         if "alpha" in kwargs:
             raise ValueError("MetaAlphaAgent takes its alpha from the policy; do not pass alpha")
+        if k is None:
+            k = training_summary(model_path).get("k", 1) if model_path is not None else 1
         for name, value in (("k", k), ("steps", steps)):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")

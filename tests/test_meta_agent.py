@@ -77,7 +77,7 @@ def _episode(model, seed):
 def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     from stable_baselines3 import PPO
 
-    from train.train_alpha import MODEL_NAME, train
+    from train.train_alpha import DECISION_STEPS, MODEL_NAME, train
 
     model, summary = train(steps=96, seed=0, out=tmp_path, n_envs=1, race_steps=6, progress=False,
                            subprocess=False, n_steps=48)
@@ -93,3 +93,4 @@ def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     assert first == second
     agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=6)
     assert agent.model.observation_space.shape == (16,)
+    assert agent.k == summary["k"] == DECISION_STEPS  # read from the summary beside the model

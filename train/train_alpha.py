@@ -24,6 +24,11 @@ from tqdm import tqdm
 from gne_racing_env.envs.alpha_select import RACE_STEPS
 
 MODEL_NAME = "alpha_ppo.zip"
+#: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
+#: exploring policy jitters alpha so much that it loses races a constant alpha wins: in
+#: 60-step races against normalized opponents a constant alpha = 1 won 4 of 12 (seeds 0-11),
+#: the exploring k = 1 policy 0 of its first 42 training races against that type.
+DECISION_STEPS = 5
 
 
 def make_env(rank: int, seed: int, population: str, k: int, steps: int):
@@ -41,15 +46,17 @@ def make_env(rank: int, seed: int, population: str, k: int, steps: int):
 
 
 def ppo_kwargs(n_envs: int, n_steps: int | None = None) -> dict:
-    """The PPO hyper-parameters: by default rollouts of 512 decisions per update (about 25
-    races of 20 decisions; the env runs at only ~5-20 decisions/s here), ``n_steps`` per env,
-    minibatches of up to 64, a short discount horizon, a small [64, 64] MLP (a small zip)."""
-    n_steps = max(64, 512 // n_envs) if n_steps is None else int(n_steps)
+    """The PPO hyper-parameters: by default rollouts of 256 decisions per update (about 21
+    races of 12 decisions at ``k = 5``; the env runs at only ~2-5 decisions/s here),
+    ``n_steps`` per env, minibatches of up to 64, a small [64, 64] MLP (a small zip) whose
+    initial action noise (``log_std_init = -1``: alpha varied by about x2.2 either way) does
+    not drown the race in alpha jitter."""
+    n_steps = max(32, 256 // n_envs) if n_steps is None else int(n_steps)
     if n_steps < 2:
         raise ValueError(f"n_steps must be >= 2, got {n_steps}")
     return dict(n_steps=n_steps, batch_size=min(64, n_steps * n_envs), n_epochs=10,
                 learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005,
-                policy_kwargs=dict(net_arch=[64, 64], log_std_init=-0.5))
+                policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0))
 
 
 def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
@@ -73,7 +80,7 @@ def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
     return [Progress(), CheckpointCallback(every, str(out / "checkpoints"), name_prefix="alpha_ppo")]
 
 
-def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = 1,
+def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None):
     """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``."""
@@ -108,7 +115,7 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
                "ppo": {key: value for key, value in hyper.items() if key != "policy_kwargs"},
                "net_arch": hyper["policy_kwargs"]["net_arch"]}
-    (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    (out / MODEL_NAME).with_suffix(".json").write_text(json.dumps(summary, indent=2))
     return model, summary
 
 
@@ -119,7 +126,8 @@ def main(argv=None) -> int:
     parser.add_argument("--population", default="mixed", help="opponent population: mixed, gne, fixed or a "
                                                               "comma-separated list of types")
     parser.add_argument("--n-envs", type=int, default=2, help="parallel envs, one subprocess each (default 2)")
-    parser.add_argument("--k", type=int, default=1, help="race steps per alpha decision (default 1)")
+    parser.add_argument("--k", type=int, default=DECISION_STEPS,
+                        help=f"race steps per alpha decision (default {DECISION_STEPS}: alpha held 0.5 s)")
     parser.add_argument("--race-steps", type=int, default=RACE_STEPS,
                         help=f"race steps of 0.1 s per episode (default {RACE_STEPS})")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 512 / n-envs)")

@@ -17,7 +17,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--population", default="mixed", help="opponent types: mixed, gne, fixed or a list")
     parser.add_argument("--alphas", type=float, nargs="+", default=list(FIXED_ALPHAS), help="fixed alphas to race")
     parser.add_argument("--steps", type=int, default=RACE_STEPS, help=f"race steps of 0.1 s (default {RACE_STEPS})")
-    parser.add_argument("--k", type=int, default=1, help="race steps per policy decision (as trained; default 1)")
+    parser.add_argument("--k", type=int, default=None,
+                        help="race steps per policy decision (default: as the policy was trained)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
 

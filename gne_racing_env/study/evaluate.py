@@ -43,7 +43,8 @@ FIXED_ALPHAS = (0.05, 0.2, 1.0, 5.0)
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """What to evaluate. ``steps`` race steps of 0.1 s, ``k`` steps per policy decision."""
+    """What to evaluate. ``steps`` race steps of 0.1 s, ``k`` steps per policy decision
+    (default: the policy's own, from its training summary, see :func:`agents.meta_alpha.training_summary`)."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
@@ -52,10 +53,14 @@ class EvalConfig:
     alphas: tuple[float, ...] = FIXED_ALPHAS
     track: str = "L"
     steps: int = RACE_STEPS
-    k: int = 1
+    k: int | None = None
     v_max: tuple[float, float] = PAPER_MC_V_MAX
 
     def __post_init__(self):
+        if self.k is None:
+            from agents.meta_alpha import training_summary
+
+            object.__setattr__(self, "k", training_summary(self.model).get("k", 1))
         for name in ("episodes", "steps", "k"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
