@@ -26,6 +26,7 @@ import casadi as ca
 #: Where compiled CasADi functions are cached (override with ``GNE_RACING_CACHE``).
 CACHE_DIR = Path(os.environ.get("GNE_RACING_CACHE", Path(tempfile.gettempdir()) / "gne_racing_cache"))
 
+
 def compiler_available() -> bool:
     """Whether a C compiler for :func:`compile_functions` is on ``PATH``."""
     return shutil.which(os.environ.get("CC", "gcc")) is not None
