@@ -99,7 +99,8 @@ class BlindMPCAgent(_BestResponseAgent):
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, game: RacingGame | None = None):
+                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE,
+                 game: RacingGame | None = None):
         super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
         self.planner = BestResponseMPC(self.game, agent_id)
 
@@ -161,7 +162,10 @@ class IBRAgent(_BestResponseAgent):
         if ok[me]:
             self._previous = {c: z[c] for c in cars if z[c] is not None}
         positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
-        inputs = self.game.cars[me].trajectory(z[me], x[me])[1] if z[me] is not None else np.zeros((self.game.horizon, 2))
+        if z[me] is not None:
+            inputs = self.game.cars[me].trajectory(z[me], x[me])[1]
+        else:
+            inputs = np.zeros((self.game.horizon, 2))
         return Plan(ok[me], "solved" if ok[me] else "nlp_failed", inputs, positions, seconds)
 
 

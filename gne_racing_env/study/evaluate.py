@@ -10,8 +10,8 @@ start against the same opponent (a paired comparison):
 - ``meta``: :class:`agents.MetaAlphaAgent` with the trained policy;
 - ``alpha=<a>``: the GNE-MPC ego with fixed ``a`` for each of ``EvalConfig.alphas``;
 - ``best_fixed``: for each opponent type, the fixed alpha with the most wins on that type
-  (ties: the larger mean final gap), chosen in hindsight on these very races (an oracle the meta-policy has to match without
-  knowing the type).
+  (ties: the larger mean final gap), chosen in hindsight on these very races (an oracle the
+  meta-policy has to match without knowing the type).
 
 Outputs (:func:`run_evaluation`): ``results.json`` (per strategy and per opponent type:
 wins, win rate with a 95% Wilson interval, crash rate with its interval, off-track rate,

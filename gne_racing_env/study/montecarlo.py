@@ -137,7 +137,8 @@ def summarize(config: StudyConfig, races: list[dict]) -> dict:
     n = len(races)
     out = {"runs": n, "seed": config.seed, "track": config.track, "complete": n == config.runs,
            "config": {**asdict(config), "v_max": list(config.v_max),
-                                                       "time_limit": None if math.isinf(config.time_limit) else config.time_limit}, "strategies": {}}
+                      "time_limit": None if math.isinf(config.time_limit) else config.time_limit},
+           "strategies": {}}
     wins = {}
     for strategy in STRATEGIES:
         rows = [r[strategy] for r in races]

@@ -2,8 +2,9 @@
 
 An *agent* here is any object with ``act(states: dict[agent, 6-state]) -> [a, delta]``; it may
 also have ``reset()`` (forget warm starts between races), ``stats`` (with attributes ``solves``,
-``failures`` and ``solve_times`` in s, as :class:`agents.base.SolveStats`) and ``last_plan`` (``{car: (N+1, 2) predicted X, Y}``,
-drawn by the renderer). The GNE-MPC agents and the baselines in :mod:`agents` all are.
+``failures`` and ``solve_times`` in s, as :class:`agents.base.SolveStats`) and ``last_plan``
+(``{car: (N+1, 2) predicted X, Y}``, drawn by the renderer). The GNE-MPC agents and the
+baselines in :mod:`agents` all are.
 
 Scoring (car_0 is the *ego*, car_1 the *opponent*, as in the paper's Monte Carlo study):
 ``gap = s_ego - s_opp`` (m), measured along the track as the shortest signed distance at the
