@@ -91,7 +91,8 @@ def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):
         assert r["best_fixed"] == r["alpha=1"]
     wins = sum(r["meta"]["win"] for r in one["records"])
     assert one["strategies"]["meta"]["overall"]["wins"] == wins
-    assert (tmp_path / "one" / "win_rate_by_opponent.png").read_bytes()[:4] == b"\x89PNG"
+    for figure in ("win_rate_by_opponent.png", "meta_alpha_over_time.png"):
+        assert (tmp_path / "one" / figure).read_bytes()[:4] == b"\x89PNG"
     assert "| meta |" in (tmp_path / "one" / "table.md").read_text()
     assert main(["evaluate", "--model", str(model_path), "--workers", "0", "--out", str(tmp_path)]) == 2
 

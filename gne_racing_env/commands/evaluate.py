@@ -30,7 +30,8 @@ def _run(args: argparse.Namespace) -> int:
                         alphas=tuple(args.alphas), steps=args.steps, k=args.k)
     results = run_evaluation(config, args.out, workers=args.workers)
     print(markdown_table(results))
-    print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'} and {args.out / 'win_rate_by_opponent.png'}")
+    print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'win_rate_by_opponent.png'} "
+          f"and {args.out / 'meta_alpha_over_time.png'}")
     return 0
 
 

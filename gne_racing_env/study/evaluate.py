@@ -15,8 +15,8 @@ start against the same opponent (a paired comparison):
 
 Outputs (:func:`run_evaluation`): ``results.json`` (per strategy and per opponent type:
 wins, win rate with a 95% Wilson interval, crash rate with its interval, off-track rate,
-mean final gap in m; McNemar tests of meta vs each fixed alpha; every race), ``table.md``
-and ``win_rate_by_opponent.png``.
+mean final gap in m; McNemar tests of meta vs each fixed alpha; every race), ``table.md``,
+``win_rate_by_opponent.png`` and ``meta_alpha_over_time.png``.
 """
 from __future__ import annotations
 
@@ -271,8 +271,48 @@ def plot_win_rates(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_meta_alphas(results: dict, path: Path) -> None:
+    """The meta-policy's alpha over the race (log scale), one panel per opponent type: every
+    race thin, the median over races bold; for switching opponents coloured by which way
+    they switch. Shows whether the policy tells the opponents apart and reacts to a switch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    types = results["opponent_types"]
+    dt = 0.1
+    fig, axes = plt.subplots(1, len(types), figsize=(2.8 * len(types), 3.2), sharey=True, squeeze=False)
+    for ax, kind in zip(axes[0], types):
+        records = [r for r in results["records"] if r["opponent"]["kind"] == kind]
+        groups = {"": records}
+        if kind == "switching":
+            groups = {"aggressive -> yielding": [r for r in records if r["opponent"]["alpha"] < 1],
+                      "yielding -> aggressive": [r for r in records if r["opponent"]["alpha"] >= 1]}
+        for j, (label, rows) in enumerate(groups.items()):
+            color = "black" if not label else f"C{j}"
+            runs = [np.asarray(r["meta"]["alphas"]) for r in rows if r["meta"]["alphas"]]
+            for a in runs:
+                ax.plot(dt * np.arange(a.size), a, color=color, lw=0.4, alpha=0.25)
+            if runs:
+                n = min(a.size for a in runs)
+                ax.plot(dt * np.arange(n), np.median([a[:n] for a in runs], axis=0), color=color, lw=2,
+                        label=label or None)
+        if kind == "switching":
+            ax.legend(fontsize=7)
+        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_yscale("log")
+        ax.set_title(kind)
+        ax.set_xlabel("time (s)")
+    axes[0][0].set_ylabel("meta-policy alpha")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, progress: bool = True) -> dict:
-    """Race every case, write ``results.json``, ``table.md`` and ``win_rate_by_opponent.png`` to ``out``."""
+    """Race every case, write ``results.json``, ``table.md``, ``win_rate_by_opponent.png`` and
+    ``meta_alpha_over_time.png`` to ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     records = race_cases(config, sample_cases(config), workers, progress)
@@ -280,4 +320,5 @@ def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, progress: bo
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "table.md").write_text(markdown_table(results))
     plot_win_rates(results, out / "win_rate_by_opponent.png")
+    plot_meta_alphas(results, out / "meta_alpha_over_time.png")
     return results
