@@ -273,7 +273,7 @@ def plot_win_rates(results: dict, path: Path) -> None:
 
 def plot_meta_alphas(results: dict, path: Path) -> None:
     """The meta-policy's alpha over the race (log scale), one panel per opponent type: every
-    race thin, the median over races bold; for switching opponents coloured by which way
+    race thin, the median over the races still running bold; for switching opponents coloured by which way
     they switch. Shows whether the policy tells the opponents apart and reacts to a switch."""
     import matplotlib
 
@@ -295,8 +295,10 @@ def plot_meta_alphas(results: dict, path: Path) -> None:
             for a in runs:
                 ax.plot(dt * np.arange(a.size), a, color=color, lw=0.4, alpha=0.25)
             if runs:
-                n = min(a.size for a in runs)
-                ax.plot(dt * np.arange(n), np.median([a[:n] for a in runs], axis=0), color=color, lw=2,
+                padded = np.full((len(runs), max(a.size for a in runs)), np.nan)
+                for i, a in enumerate(runs):
+                    padded[i, :a.size] = a
+                ax.plot(dt * np.arange(padded.shape[1]), np.nanmedian(padded, axis=0), color=color, lw=2,
                         label=label or None)
         if kind == "switching":
             ax.legend(fontsize=7)
