@@ -36,6 +36,11 @@ def training_summary(model_path: str | Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+def policy_k(model_path: str | Path | None) -> int:
+    """Race steps per decision the policy was trained with (its :func:`training_summary`), else 1."""
+    return 1 if model_path is None else int(training_summary(model_path).get("k", 1))
+
+
 class MetaAlphaAgent(GNEMPCAgent):
     """GNE-MPC agent whose alpha comes from a trained policy every ``k`` steps.
 
@@ -44,7 +49,7 @@ class MetaAlphaAgent(GNEMPCAgent):
         agent_id: own car (the ego the policy was trained as, ``car_0``); opponent: the other car.
         track: a :class:`Track` or a built-in name.
         k: steps between alpha decisions (the env's ``k``); default: the ``k`` the policy was
-            trained with (:func:`training_summary`), else 1.
+            trained with (:func:`policy_k`).
         steps: the race length in steps (the observation's time left is ``1 - t / steps``).
         model: a loaded SB3 model to use instead of ``model_path`` (agents can share one).
         **kwargs: passed to :class:`GNEMPCAgent` (``vehicle_params``, ``game``, ...).
@@ -57,7 +62,7 @@ class MetaAlphaAgent(GNEMPCAgent):
         if "alpha" in kwargs:
             raise ValueError("MetaAlphaAgent takes its alpha from the policy; do not pass alpha")
         if k is None:
-            k = training_summary(model_path).get("k", 1) if model_path is not None else 1
+            k = policy_k(model_path)
         for name, value in (("k", k), ("steps", steps)):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")

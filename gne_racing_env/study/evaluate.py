@@ -44,7 +44,7 @@ FIXED_ALPHAS = (0.05, 0.2, 1.0, 5.0)
 @dataclass(frozen=True)
 class EvalConfig:
     """What to evaluate. ``steps`` race steps of 0.1 s, ``k`` steps per policy decision
-    (default: the policy's own, from its training summary, see :func:`agents.meta_alpha.training_summary`)."""
+    (default: the policy's own, :func:`agents.meta_alpha.policy_k`)."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
@@ -58,9 +58,9 @@ class EvalConfig:
 
     def __post_init__(self):
         if self.k is None:
-            from agents.meta_alpha import training_summary
+            from agents.meta_alpha import policy_k
 
-            object.__setattr__(self, "k", training_summary(self.model).get("k", 1))
+            object.__setattr__(self, "k", policy_k(self.model))
         for name in ("episodes", "steps", "k"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
