@@ -151,7 +151,8 @@ def test_bad_action_and_bad_arguments(env):
         env.step(np.array([np.nan], np.float32))
     with pytest.raises(ValueError):
         env.reset(options={"opponent": "blind"})
-    for kwargs in ({"k": 0}, {"steps": 2.5}, {"population": "robots"}, {"render_mode": "human"}):
+    for kwargs in ({"k": 0}, {"steps": 2.5}, {"population": "robots"}, {"render_mode": "human"},
+                   {"crash_penalty": -1.0}, {"crash_penalty": float("nan")}):
         with pytest.raises(ValueError):
             AlphaSelectEnv(**kwargs)
 

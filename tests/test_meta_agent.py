@@ -74,6 +74,20 @@ def _episode(model, seed):
     return actions, rewards
 
 
+def test_untrained_policy_plays_the_initial_alpha(env):
+    from stable_baselines3 import PPO
+
+    from train.train_alpha import set_initial_alpha
+
+    model = PPO("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu")
+    set_initial_alpha(model, 0.05)
+    probe = np.random.default_rng(0).normal(scale=3.0, size=(32, 16)).astype(np.float32)
+    actions, _ = model.predict(probe, deterministic=True)
+    np.testing.assert_allclose([action_to_alpha(a) for a in actions], 0.05, rtol=1e-6)
+    with pytest.raises(ValueError):
+        set_initial_alpha(model, 0.0)
+
+
 def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     from stable_baselines3 import PPO
 

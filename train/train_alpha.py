@@ -7,7 +7,7 @@ saves checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_pp
 
 Example (the shipped model, see ``train/models/README.md``)::
 
-    python train/train_alpha.py --steps 120000 --seed 0 --out train/models
+    python train/train_alpha.py --steps 200000 --minutes 95 --seed 0 --out train/models
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from pathlib import Path
 import gymnasium
 from tqdm import tqdm
 
-from gne_racing_env.envs.alpha_select import RACE_STEPS
+from gne_racing_env.envs.alpha_select import CRASH_PENALTY, RACE_STEPS, alpha_to_action
 
 MODEL_NAME = "alpha_ppo.zip"
 #: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
@@ -29,16 +29,21 @@ MODEL_NAME = "alpha_ppo.zip"
 #: 60-step races against normalized opponents a constant alpha = 1 won 4 of 12 (seeds 0-11),
 #: the exploring k = 1 policy 0 of its first 42 training races against that type.
 DECISION_STEPS = 5
+#: Alpha of the untrained policy's mean action. The best constant alpha in 6 s races
+#: against the mixed population (300 held-out races: alpha = 0.05 won 17.0%, 0.2 10.0%,
+#: 1 12.0%, 5 6.0%; train/models/README.md), so PPO learns *departures* from the best
+#: fixed strategy instead of first having to find it from alpha = 1.
+INITIAL_ALPHA = 0.05
 
 
-def make_env(rank: int, seed: int, population: str, k: int, steps: int):
+def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float = CRASH_PENALTY):
     """A thunk building one ``AlphaSelect-v0`` (imports inside, for the subprocesses)."""
 
     def thunk():
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         import gne_racing_env.envs  # noqa: F401  (registers AlphaSelect-v0)
 
-        env = gymnasium.make("AlphaSelect-v0", population=population, k=k, steps=steps)
+        env = gymnasium.make("AlphaSelect-v0", population=population, k=k, steps=steps, crash_penalty=crash_penalty)
         env.reset(seed=seed + rank)
         return env
 
@@ -49,14 +54,29 @@ def ppo_kwargs(n_envs: int, n_steps: int | None = None) -> dict:
     """The PPO hyper-parameters: by default rollouts of 256 decisions per update (about 21
     races of 12 decisions at ``k = 5``; the env runs at only ~2-5 decisions/s here),
     ``n_steps`` per env, minibatches of up to 64, a small [64, 64] MLP (a small zip) whose
-    initial action noise (``log_std_init = -1``: alpha varied by about x2.2 either way) does
-    not drown the race in alpha jitter."""
+    initial action noise (``log_std_init = -1.5``: one standard deviation is 0.22 in action
+    units, alpha times or over 2.4) does not drown the race in alpha jitter."""
     n_steps = max(32, 256 // n_envs) if n_steps is None else int(n_steps)
     if n_steps < 2:
         raise ValueError(f"n_steps must be >= 2, got {n_steps}")
     return dict(n_steps=n_steps, batch_size=min(64, n_steps * n_envs), n_epochs=10,
                 learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005,
-                policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0))
+                policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.5))
+
+
+def set_initial_alpha(model, alpha: float) -> None:
+    """Make the untrained policy's mean action ``alpha_to_action(alpha)`` in every state.
+
+    SB3 initializes the action head with tiny weights (orthogonal, gain 0.01) and a zero bias,
+    so its mean action is ~0 (alpha = 1) everywhere; this sets the bias to the action of
+    ``alpha`` and zeroes the weights, so the mean is exactly that action until training moves it.
+    """
+    import torch
+
+    head = model.policy.action_net
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(alpha_to_action(alpha))
 
 
 def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
@@ -82,8 +102,11 @@ def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
 
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
-          n_steps: int | None = None):
-    """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``."""
+          n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float = CRASH_PENALTY):
+    """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
+
+    ``initial_alpha``: the untrained policy's alpha (:func:`set_initial_alpha`);
+    ``crash_penalty``: the env's crash penalty (``AlphaSelect-v0``'s reward)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -94,13 +117,15 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     if steps < 1 or n_envs < 1:
         raise ValueError(f"steps and n_envs must be >= 1, got {steps}, {n_envs}")
     parse_population(population)  # fail early on a bad name
+    alpha_to_action(initial_alpha)  # and on a bad alpha
     torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
     out.mkdir(parents=True, exist_ok=True)
-    thunks = [make_env(i, seed, population, k, race_steps) for i in range(n_envs)]
+    thunks = [make_env(i, seed, population, k, race_steps, crash_penalty) for i in range(n_envs)]
     venv = SubprocVecEnv(thunks) if subprocess and n_envs > 1 else DummyVecEnv(thunks)
     venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
     hyper = ppo_kwargs(n_envs, n_steps)
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
+    set_initial_alpha(model, initial_alpha)
     model.set_logger(configure(str(out), ["csv"]))
     start = time.monotonic()
     callbacks = build_callbacks(steps, out, n_envs, minutes) if progress else None
@@ -113,8 +138,9 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     summary = {"steps_requested": steps, "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
                "steps_per_second": round(model.num_timesteps / max(seconds, 1e-9), 2), "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
+               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
                "ppo": {key: value for key, value in hyper.items() if key != "policy_kwargs"},
-               "net_arch": hyper["policy_kwargs"]["net_arch"]}
+               "net_arch": hyper["policy_kwargs"]["net_arch"], "log_std_init": hyper["policy_kwargs"]["log_std_init"]}
     (out / MODEL_NAME).with_suffix(".json").write_text(json.dumps(summary, indent=2))
     return model, summary
 
@@ -130,13 +156,18 @@ def main(argv=None) -> int:
                         help=f"race steps per alpha decision (default {DECISION_STEPS}: alpha held 0.5 s)")
     parser.add_argument("--race-steps", type=int, default=RACE_STEPS,
                         help=f"race steps of 0.1 s per episode (default {RACE_STEPS})")
-    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 512 / n-envs)")
+    parser.add_argument("--initial-alpha", type=float, default=INITIAL_ALPHA,
+                        help=f"alpha of the untrained policy (default {INITIAL_ALPHA}, the best fixed alpha)")
+    parser.add_argument("--crash-penalty", type=float, default=CRASH_PENALTY,
+                        help=f"extra terminal penalty of a crash (default {CRASH_PENALTY})")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 256 / n-envs, at least 32)")
     parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time")
     parser.add_argument("--out", type=Path, default=Path("train/models"), help="output directory")
     args = parser.parse_args(argv)
     try:
         _, summary = train(args.steps, args.seed, args.out, args.population, args.n_envs, args.k, args.race_steps,
-                           args.minutes, n_steps=args.n_steps)
+                           args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
+                           crash_penalty=args.crash_penalty)
     except ValueError as exc:
         print(f"train_alpha: error: {exc}", file=sys.stderr)
         return 2

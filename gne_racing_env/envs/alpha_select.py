@@ -36,8 +36,11 @@ The behaviour entries are 0 before the first step.
 
 **Reward** per decision (m and unitless bonuses): the change of the gap ``s_ego - s_opp``
 over the decision's race steps; at the end of the race ``+WIN_REWARD`` for a win (ego
-ahead, no contact, on the track) and ``-WIN_REWARD`` otherwise; ``-CRASH_PENALTY`` more when
-the ego touches the opponent or leaves the track (the episode then ends at once).
+ahead, no contact, on the track) and ``-WIN_REWARD`` otherwise; ``-crash_penalty`` more when
+the ego touches the opponent or leaves the track (the episode then ends at once). The default
+:data:`CRASH_PENALTY` = 4 makes a crash cost five wins' worth of terminal reward, so that
+trading safety for wins pays only at a small crash rate (the goal of the study: win more
+than every fixed alpha at a crash rate no higher than the normalized agent's).
 
 **Episode**: ``steps`` race steps (default :data:`RACE_STEPS` = 60, 6 s: from the paper's
 starts the 2 s race of the paper cannot be won by any alpha -- see the README's Monte Carlo
@@ -72,7 +75,7 @@ RACE_STEPS = 60
 LOOKAHEAD = (0.5, 1.0, 2.0)
 EMA_WEIGHT = 0.5
 WIN_REWARD = 1.0
-CRASH_PENALTY = 2.0
+CRASH_PENALTY = 4.0
 
 
 def action_to_alpha(action) -> float:
@@ -158,15 +161,19 @@ class AlphaSelectEnv(gymnasium.Env):
         population: opponent types, a name of :data:`~gne_racing_env.study.opponents.POPULATIONS`
             or a comma-separated list (default ``"mixed"``, all types).
         v_max: top speeds (m/s) of ego and opponent. render_mode: ``None`` or ``"rgb_array"``.
+        crash_penalty: the extra terminal penalty of an ego crash or off-track (>= 0).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, track: Track | str = "L", k: int = 1, steps: int = RACE_STEPS, population="mixed",
-                 v_max=PAPER_MC_V_MAX, render_mode: str | None = None):
+                 v_max=PAPER_MC_V_MAX, render_mode: str | None = None, crash_penalty: float = CRASH_PENALTY):
         for name, value in (("k", k), ("steps", steps)):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not (np.isfinite(crash_penalty) and crash_penalty >= 0):
+            raise ValueError(f"crash_penalty must be finite and >= 0, got {crash_penalty!r}")
+        self.crash_penalty = float(crash_penalty)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.k, self.steps = int(k), int(steps)
@@ -232,7 +239,7 @@ class AlphaSelectEnv(gymnasium.Env):
         if over:
             win = self._gap > 0 and not crash and not offtrack
             reward += WIN_REWARD if win else -WIN_REWARD
-            reward -= CRASH_PENALTY if (crash or offtrack) else 0.0
+            reward -= self.crash_penalty if (crash or offtrack) else 0.0
             info["win"] = win
         self._done = over
         obs = self.observer.observation(self.ego.alpha, 1.0 - self._t / self.steps)
