@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     game = RacingGame(track)
     built = time.perf_counter() - built
     compile_wait = time.perf_counter()
-    compiled = game.gnep.compiled().mcp.wait_compiled()
+    compiled = game.mcp.wait_compiled()
     compile_wait = time.perf_counter() - compile_wait
     vm_game = RacingGame(track, jit=False)
     rng = np.random.default_rng(args.seed)
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
         rows["warm, CasADi VM"].append(_record(vm, wall, cpu))
 
     base = np.median([r[1] for r in rows["MCP alone (lane-keeping start)"]]) * 1e3
-    print(f"\nRacing game on track L: two cars, N = {game.horizon}, {game.gnep.compiled().mcp.n} MCP variables, "
+    print(f"\nRacing game on track L: two cars, N = {game.horizon}, {game.mcp.n} MCP variables, "
           f"alpha = {args.alpha}, tol = {args.tol:g}, seed {args.seed}; game built in {built:.1f} s, "
           f"{'compiled to C' if compiled else 'NOT compiled (CasADi VM)'} after {compile_wait:.0f} s more; "
           f"{overlapping} starts with centres closer than d_safe = {game.d_safe} m resampled\n")

@@ -97,6 +97,7 @@ def test_shifted_warm_start_converges_in_a_few_iterations(l_game):
     start = sample_reliability_start(l_game.track, rng)
     first = l_game.solve(start, alpha=0.5)
     assert first.converged
+    assert l_game.mcp is l_game.gnep.compiled().mcp  # the shortcut names the solved problem
     nxt = {c: l_game.cars[c].vehicle.step(start[c], first.inputs[c][0]) for c in l_game.players}
     guess = l_game.shift(first, nxt)
     np.testing.assert_allclose(guess.x["car_0"][:-6], first.solution.x["car_0"][6:])

@@ -51,16 +51,25 @@ def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_pe
 
 
 def ppo_kwargs(n_envs: int, n_steps: int | None = None) -> dict:
-    """The PPO hyper-parameters: by default rollouts of 256 decisions per update (about 21
-    races of 12 decisions at ``k = 5``; the env runs at only ~2-5 decisions/s here),
-    ``n_steps`` per env, minibatches of up to 64, a small [64, 64] MLP (a small zip) whose
-    initial action noise (``log_std_init = -1.5``: one standard deviation is 0.22 in action
-    units, alpha times or over 2.4) does not drown the race in alpha jitter."""
-    n_steps = max(32, 256 // n_envs) if n_steps is None else int(n_steps)
+    """The PPO hyper-parameters: conservative updates on large rollouts, because a race's
+    return is mostly luck of the start and the opponent.
+
+    Measured on the shipped evaluation's 300 paired races: the return has variance ~2.4
+    while fixed alphas differ by only ~0.1-0.3 in mean return, and pairing races does not
+    help (correlation 0.3-0.4 between two alphas' returns from the same start). SB3-style
+    defaults (256 decisions per update, 10 epochs, lr 3e-4) chased that noise: started at
+    alpha = 0.05, the training win rate fell from 17.6% to 13.4% within 1,000 races while
+    the policy's alpha jittered between 0.02 and 0.4. So: ``n_steps`` per env giving 1,024
+    decisions per update (about 85 races of 12 decisions at ``k = 5``), 4 epochs of
+    minibatches of 128 at lr 1e-4, updates stopped early past a KL of 1.5 x 0.01; a small
+    [64, 64] MLP (a small zip) whose action noise (``log_std_init = -1.5``: one standard
+    deviation is 0.22 in action units, alpha times or over 2.4) does not drown the race in
+    alpha jitter."""
+    n_steps = max(32, 1024 // n_envs) if n_steps is None else int(n_steps)
     if n_steps < 2:
         raise ValueError(f"n_steps must be >= 2, got {n_steps}")
-    return dict(n_steps=n_steps, batch_size=min(64, n_steps * n_envs), n_epochs=10,
-                learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005,
+    return dict(n_steps=n_steps, batch_size=min(128, n_steps * n_envs), n_epochs=4,
+                learning_rate=1e-4, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0, target_kl=0.01,
                 policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.5))
 
 
@@ -160,7 +169,7 @@ def main(argv=None) -> int:
                         help=f"alpha of the untrained policy (default {INITIAL_ALPHA}, the best fixed alpha)")
     parser.add_argument("--crash-penalty", type=float, default=CRASH_PENALTY,
                         help=f"extra terminal penalty of a crash (default {CRASH_PENALTY})")
-    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 256 / n-envs, at least 32)")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 1024 / n-envs, at least 32)")
     parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time")
     parser.add_argument("--out", type=Path, default=Path("train/models"), help="output directory")
     args = parser.parse_args(argv)

@@ -151,6 +151,12 @@ class RacingGame:
         return ca.vertcat(*[self.d_safe ** 2 - ca.sumsqr(pi - pj)
                             for a, b in self.pairs for pi, pj in zip(pos[a], pos[b])])
 
+    @property
+    def mcp(self):
+        """The game's :class:`~gne_racing_env.games.mcp.ParametricMCP` (built on first use):
+        its ``compiled`` / ``compiling`` / ``wait_compiled()`` tell whether solves run in C."""
+        return self.gnep.compiled().mcp
+
     # ------------------------------------------------------------------ inputs
     def factors(self, alpha: float) -> dict[str, float]:
         """Two-car factors from the paper's ``alpha`` (``A_car_0 = I``, ``A_car_1 = alpha I``).
