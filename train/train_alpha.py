@@ -7,7 +7,7 @@ saves checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_pp
 
 Example (the shipped model, see ``train/models/README.md``)::
 
-    python train/train_alpha.py --steps 200000 --minutes 95 --seed 0 --out train/models
+    python train/train_alpha.py --steps 200000 --minutes 90 --seed 0 --out train/models
 """
 from __future__ import annotations
 
