@@ -84,8 +84,18 @@ def test_untrained_policy_plays_the_initial_alpha(env):
     probe = np.random.default_rng(0).normal(scale=3.0, size=(32, 16)).astype(np.float32)
     actions, _ = model.predict(probe, deterministic=True)
     np.testing.assert_allclose([action_to_alpha(a) for a in actions], 0.05, rtol=1e-6)
+    for bad in (0.0, 100.0, float("nan")):  # 100 is outside the action's range [0.02, 50]
+        with pytest.raises(ValueError):
+            set_initial_alpha(model, bad)
+
+
+@pytest.mark.parametrize("bad", [{"initial_alpha": 100.0}, {"crash_penalty": -1.0}, {"crash_penalty": float("nan")}])
+def test_train_rejects_bad_settings_before_starting(tmp_path, bad):
+    from train.train_alpha import train
+
     with pytest.raises(ValueError):
-        set_initial_alpha(model, 0.0)
+        train(steps=8, seed=0, out=tmp_path / "run", **bad)
+    assert not (tmp_path / "run").exists()  # nothing started
 
 
 def test_ppo_trains_saves_reloads_and_replays(tmp_path):

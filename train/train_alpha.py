@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import numbers
 import os
 import sys
 import time
@@ -21,7 +22,8 @@ from pathlib import Path
 import gymnasium
 from tqdm import tqdm
 
-from gne_racing_env.envs.alpha_select import CRASH_PENALTY, RACE_STEPS, alpha_to_action
+from gne_racing_env.envs.alpha_select import (ALPHA_MAX, ALPHA_MIN, CRASH_PENALTY, RACE_STEPS, alpha_to_action,
+                                              check_crash_penalty)
 
 MODEL_NAME = "alpha_ppo.zip"
 #: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
@@ -73,8 +75,17 @@ def ppo_kwargs(n_envs: int, n_steps: int | None = None) -> dict:
                 policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.5))
 
 
+def check_initial_alpha(alpha) -> float:
+    """``alpha`` as the untrained policy's alpha: a number in the action's range
+    ``[ALPHA_MIN, ALPHA_MAX]`` (outside it the policy could not play it), else ``ValueError``."""
+    if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real) or not ALPHA_MIN <= alpha <= ALPHA_MAX:
+        raise ValueError(f"initial alpha must be a number in [{ALPHA_MIN}, {ALPHA_MAX}], got {alpha!r}")
+    return float(alpha)
+
+
 def set_initial_alpha(model, alpha: float) -> None:
-    """Make the untrained policy's mean action ``alpha_to_action(alpha)`` in every state.
+    """Make the untrained policy's mean action ``alpha_to_action(alpha)`` in every state
+    (``alpha`` checked by :func:`check_initial_alpha`).
 
     SB3 initializes the action head with tiny weights (orthogonal, gain 0.01) and a zero bias,
     so its mean action is ~0 (alpha = 1) everywhere; this sets the bias to the action of
@@ -85,7 +96,7 @@ def set_initial_alpha(model, alpha: float) -> None:
     head = model.policy.action_net
     with torch.no_grad():
         head.weight.zero_()
-        head.bias.fill_(alpha_to_action(alpha))
+        head.bias.fill_(alpha_to_action(check_initial_alpha(alpha)))
 
 
 def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
@@ -126,7 +137,8 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     if steps < 1 or n_envs < 1:
         raise ValueError(f"steps and n_envs must be >= 1, got {steps}, {n_envs}")
     parse_population(population)  # fail early on a bad name
-    alpha_to_action(initial_alpha)  # and on a bad alpha
+    check_initial_alpha(initial_alpha)  # and on a bad alpha or penalty, before any subprocess starts
+    check_crash_penalty(crash_penalty)
     torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
     out.mkdir(parents=True, exist_ok=True)
     thunks = [make_env(i, seed, population, k, race_steps, crash_penalty) for i in range(n_envs)]

@@ -57,6 +57,7 @@ observed, so this is a true terminal state) or at an ego crash / off-track.
 from __future__ import annotations
 
 import math
+import numbers
 
 import gymnasium
 import numpy as np
@@ -76,6 +77,13 @@ LOOKAHEAD = (0.5, 1.0, 2.0)
 EMA_WEIGHT = 0.5
 WIN_REWARD = 1.0
 CRASH_PENALTY = 4.0
+
+
+def check_crash_penalty(value) -> float:
+    """``value`` as a crash penalty (a finite number >= 0), else ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"crash_penalty must be a finite number >= 0, got {value!r}")
+    return float(value)
 
 
 def action_to_alpha(action) -> float:
@@ -171,9 +179,7 @@ class AlphaSelectEnv(gymnasium.Env):
         for name, value in (("k", k), ("steps", steps)):
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not (np.isfinite(crash_penalty) and crash_penalty >= 0):
-            raise ValueError(f"crash_penalty must be finite and >= 0, got {crash_penalty!r}")
-        self.crash_penalty = float(crash_penalty)
+        self.crash_penalty = check_crash_penalty(crash_penalty)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.k, self.steps = int(k), int(steps)
