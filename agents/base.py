@@ -27,10 +27,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.game import GameConfig, RacingGame
 from gne_racing_env.racing.horizon import CarHorizon
 from gne_racing_env.racing.scenarios import cars_in_contact
 from gne_racing_env.racing.track import Track, make_track
+
+#: The two cars of the paper's races and of every study: the ego (trailing, faster) and its opponent.
+EGO, OPPONENT = "car_0", "car_1"
 
 
 #: How far inside the lane bound (m) a state beyond it is projected.
@@ -47,6 +50,9 @@ CLOSED_LOOP_D_SAFE = 0.45
 #: by about 1 cm per step: with no margin, 11 of 40 normalized 6 s races (seed 1) ended with the
 #: ego's body corner just past the edge (e.g. 0.8 mm out, leaving a curve at the edge).
 CLOSED_LOOP_LANE_MARGIN = 0.03
+#: The racing game as the closed-loop agents play it: the paper's game with the collision
+#: distance :data:`CLOSED_LOOP_D_SAFE` and the edge clearance :data:`CLOSED_LOOP_LANE_MARGIN`.
+CLOSED_LOOP_GAME = GameConfig(d_safe=CLOSED_LOOP_D_SAFE, lane_margin=CLOSED_LOOP_LANE_MARGIN)
 
 
 @dataclass
@@ -82,17 +88,16 @@ class Plan:
     solve_time: float
 
 
-def as_track(track: Track | str) -> Track:
-    """A :class:`Track` given as one or by built-in name."""
-    return make_track(track) if isinstance(track, str) else track
-
-
-def closed_loop_game(track: Track | str, n_cars: int = 2, vehicle_params=None, horizon: int = 10, dt: float = 0.1,
-                     beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE) -> RacingGame:
-    """The racing game as the closed-loop agents play it: the paper's game, with the collision
-    distance ``d_safe`` and the edge clearance :data:`CLOSED_LOOP_LANE_MARGIN` of this module."""
-    return RacingGame(as_track(track), n_cars=n_cars, horizon=horizon, dt=dt, beta=beta, d_safe=d_safe,
-                      vehicle_params=vehicle_params, lane_margin=CLOSED_LOOP_LANE_MARGIN)
+def agent_game(track: Track | str = "L", n_cars: int = 2, vehicle_params=None,
+               config: GameConfig = CLOSED_LOOP_GAME, game: RacingGame | None = None) -> RacingGame:
+    """The game an agent plays: ``game`` when given (agents of one configuration share it;
+    the other arguments are then ignored), else a new :class:`RacingGame` on ``track`` (a
+    :class:`Track` or a built-in name) with ``config`` (default :data:`CLOSED_LOOP_GAME`)."""
+    if game is not None:
+        if not isinstance(game, RacingGame):
+            raise ValueError(f"game must be a RacingGame, got {type(game).__name__}")
+        return game
+    return RacingGame(make_track(track), n_cars=n_cars, vehicle_params=vehicle_params, config=config)
 
 
 class MPCAgent(ABC):

@@ -22,11 +22,13 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.checks import positive_int
+from gne_racing_env.games.ipopt import ipopt_solver
+from gne_racing_env.racing.game import GameConfig, RacingGame
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, closed_loop_game
+from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
 from .gne_mpc import GNEMPCAgent
 
 
@@ -51,9 +53,7 @@ class BestResponseMPC:
         dyn, lane = model.dynamics(z, x0), model.lane_rows(z)
         nlp = {"x": z, "p": ca.vertcat(x0, others), "f": -model.progress(z) + game.beta / 2 * model.effort(z),
                "g": ca.vertcat(dyn, lane, *collision)}
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-8,
-                "ipopt.max_iter": 200}
-        self.solver = ca.nlpsol(f"best_response_{car}", "ipopt", nlp, opts)
+        self.solver = ipopt_solver(f"best_response_{car}", nlp, tol=1e-8, max_iter=200)
         self.lbg = np.concatenate([np.zeros(dyn.numel()), np.full(lane.numel() + len(collision), -np.inf)])
         self.ubg = np.zeros(dyn.numel() + lane.numel() + len(collision))
 
@@ -77,9 +77,7 @@ def constant_speed_positions(game: RacingGame, car: str, x: np.ndarray) -> np.nd
 class _BestResponseAgent(MPCAgent):
     """An MPC agent whose plans are best responses (shared by the blind and IBR agents)."""
 
-    def __init__(self, agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game):
-        if game is None:
-            game = closed_loop_game(track, n_cars, vehicle_params, horizon, dt, beta, d_safe)
+    def __init__(self, agent_id: str, game: RacingGame):
         super().__init__(agent_id, game)
         self._previous: dict[str, np.ndarray] = {}
 
@@ -98,10 +96,9 @@ class BlindMPCAgent(_BestResponseAgent):
     """MPC against constant-speed opponents (see the module docstring); arguments as :class:`GNEMPCAgent`."""
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
-                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE,
-                 game: RacingGame | None = None):
-        super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
+                 config: GameConfig = CLOSED_LOOP_GAME, game: RacingGame | None = None):
+        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
         self.planner = BestResponseMPC(self.game, agent_id)
 
     def _plan(self, x) -> Plan:
@@ -126,13 +123,11 @@ class IBRAgent(_BestResponseAgent):
     """
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
-                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, max_iterations: int = 5,
-                 tol: float = 1e-3, game: RacingGame | None = None):
-        super().__init__(agent_id, track, n_cars, vehicle_params, horizon, dt, beta, d_safe, game)
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
-            raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
-        self.max_iterations, self.tol = max_iterations, float(tol)
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
+                 config: GameConfig = CLOSED_LOOP_GAME, max_iterations: int = 5, tol: float = 1e-3,
+                 game: RacingGame | None = None):
+        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
+        self.max_iterations, self.tol = positive_int("max_iterations", max_iterations), float(tol)
         self.planners = {c: BestResponseMPC(self.game, c) for c in self.game.players}
         self.rounds: list[int] = []
         self.converged = 0

@@ -1,20 +1,19 @@
 """The GNE-MPC agent: solve the racing dynamic game every step, apply the first input.
 
-``alpha`` is ARCHITECTURE.md's: the agent's own shared-multiplier factor over its
-opponents' (``alpha < 1`` more aggressive, ``1`` the normalized equilibrium, ``> 1`` more
-yielding). The agent believes every opponent plays factor 1.
+``alpha`` is the project's one convention (``docs/racing.md``): the agent's own
+shared-multiplier factor over its opponents' (``alpha < 1`` more aggressive, ``1`` the
+normalized equilibrium, ``> 1`` more yielding). The agent believes every opponent plays factor 1.
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
-
-from gne_racing_env.racing.game import RacingGame, RacingSolution
+from gne_racing_env.checks import positive_float
+from gne_racing_env.racing.game import GameConfig, RacingGame, RacingSolution
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
-from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, closed_loop_game
+from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
 
 
 class GNEMPCAgent(MPCAgent):
@@ -28,21 +27,19 @@ class GNEMPCAgent(MPCAgent):
         agent_id: own car, ``car_0`` .. ``car_{n-1}``.
         track: a :class:`Track` or a built-in track name.
         alpha: own factor / opponents' factor, finite and > 0.
-        n_cars, vehicle_params, horizon, dt, beta, d_safe: the game (see :class:`RacingGame`;
-            ``d_safe`` defaults to :data:`~.base.CLOSED_LOOP_D_SAFE`, not the paper's 0.4 m);
-            ``vehicle_params`` is what the agent believes about every car.
+        n_cars, vehicle_params, config: the game (see :class:`RacingGame`; ``config``
+            defaults to :data:`~.base.CLOSED_LOOP_GAME`, not the paper's 0.4 m collision
+            distance); ``vehicle_params`` is what the agent believes about every car.
         tol: MCP natural-residual tolerance; time_limit: wall seconds per solve attempt.
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
             ignored); agents of one configuration can share it (solves are sequential).
     """
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
-                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
-                 dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, tol: float = 1e-6,
-                 time_limit: float = 0.5, game: RacingGame | None = None):
-        if game is None:
-            game = closed_loop_game(track, n_cars, vehicle_params, horizon, dt, beta, d_safe)
-        super().__init__(agent_id, game)
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
+                 config: GameConfig = CLOSED_LOOP_GAME, tol: float = 1e-6, time_limit: float = 0.5,
+                 game: RacingGame | None = None):
+        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
         self.alpha = alpha
         self.tol, self.time_limit = float(tol), float(time_limit)
         self.last_solution: RacingSolution | None = None
@@ -54,11 +51,8 @@ class GNEMPCAgent(MPCAgent):
     @alpha.setter
     def alpha(self, value: float) -> None:
         """Set a new aggressiveness (takes effect at the next step; rebuilds nothing)."""
-        value = float(value)
-        if not np.isfinite(value) or value <= 0:
-            raise ValueError(f"alpha must be finite and strictly positive, got {value}")
-        self._alpha = value
-        self.factors = {car: (value if car == self.agent_id else 1.0) for car in self.game.players}
+        self._alpha = positive_float("alpha", value)
+        self.factors = self.game.alpha_factors(self.agent_id, self._alpha)
 
     def _forget(self) -> None:
         self.last_solution = None

@@ -1,22 +1,136 @@
 """The RL meta-policy agent: a GNE-MPC agent whose ``alpha`` a trained policy picks online.
 
-The policy is a stable-baselines3 model trained on ``AlphaSelect-v0``
-(``train/train_alpha.py``). Every ``k`` steps the agent builds the env's observation from
-the states it sees, with the env's own :class:`~gne_racing_env.envs.alpha_select.AlphaObserver`,
-asks the policy for a deterministic action and sets ``alpha = action_to_alpha(action)``;
-then it plays the GNE-MPC step with that alpha. Works in ``parallel_env`` loops and in
+The policy is a stable-baselines3 model trained on the ``AlphaSelect-v0`` task
+(:mod:`gne_racing_env.study.alpha_select`, ``train/train_alpha.py``). Every ``k`` steps the
+agent builds the task's observation from the states it sees with :class:`AlphaObserver`
+(the task env uses the same class, so the policy sees the same thing in both), asks the
+policy for a deterministic action and sets ``alpha = action_to_alpha(action)``; then it
+plays the GNE-MPC step with that alpha. Works in ``parallel_env`` loops and in
 :func:`gne_racing_env.study.race.run_race` (which calls :meth:`reset` before every race).
+The default policy (:data:`DEFAULT_MODEL`) ships with the package.
+
+**Action**: one float in ``[-1, 1]``, mapped log-uniformly to ``alpha`` in
+``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`action_to_alpha`; ``0`` is ``alpha = 1``).
+Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
+
+**Observation** (float32, length :data:`OBS_DIM`), built by :class:`AlphaObserver` (shared
+with :class:`agents.MetaAlphaAgent`) from the cars' states only::
+
+    [0]  gap          s_ego - s_opp (m), the shortest signed distance along the track
+    [1]  e_y_ego / H  ego lateral offset over the half width (left positive)
+    [2]  e_y_opp / H  opponent lateral offset over the half width
+    [3]  v_ego        ego speed (m/s)
+    [4]  dv           v_opp - v_ego (m/s)
+    [5]  e_psi_ego    ego heading error (rad)
+    [6]  e_psi_opp    opponent heading error (rad)
+    [7:10] kappa      track curvature at s_ego + 0.5, 1, 2 m (1/m)
+    [10] acc_opp      the opponent's acceleration over the last step (m/s^2)
+    [11] yield_opp    the opponent's lateral speed away from the ego over the last step
+                      (m/s; > 0: it moves out of the ego's way)
+    [12] acc_ema      exponential average of acc_opp (weight EMA_WEIGHT on the newest)
+    [13] yield_ema    exponential average of yield_opp
+    [14] action       the ego's current alpha as an action value (log scale, 0 = alpha 1)
+    [15] time_left    race steps left over the race length (1 at the start, 0 at the end)
+
+The behaviour entries are 0 before the first step.
 """
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
-from gne_racing_env.envs.alpha_select import RACE_STEPS, AlphaObserver, action_to_alpha
+from gne_racing_env.checks import positive_int
+from gne_racing_env.racing.track import Track
+from gne_racing_env.racing.vehicle import DT
 
+from .base import EGO, OPPONENT
 from .gne_mpc import GNEMPCAgent
+
+ALPHA_MIN, ALPHA_MAX = 0.02, 50.0
+OBS_DIM = 16
+#: Default race length in steps of 0.1 s (6 s).
+RACE_STEPS = 60
+LOOKAHEAD = (0.5, 1.0, 2.0)
+EMA_WEIGHT = 0.5
+#: The shipped policy: package data beside this module (``gne-race evaluate --model`` overrides it).
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "alpha_ppo.zip"
+
+
+def action_to_alpha(action) -> float:
+    """``alpha = ALPHA_MIN (ALPHA_MAX / ALPHA_MIN)^((u + 1) / 2)`` for ``u`` clipped to ``[-1, 1]``.
+
+    Accepts a number or a length-1 array; raises ``ValueError`` if it is not one finite number.
+    """
+    u = np.asarray(action, dtype=float).reshape(-1)
+    if u.shape != (1,) or not np.isfinite(u[0]):
+        raise ValueError(f"the action must be one finite number in [-1, 1], got {action!r}")
+    u = min(max(float(u[0]), -1.0), 1.0)
+    return ALPHA_MIN * (ALPHA_MAX / ALPHA_MIN) ** ((u + 1.0) / 2.0)
+
+
+def alpha_to_action(alpha: float) -> float:
+    """Inverse of :func:`action_to_alpha` (``alpha`` clipped to ``[ALPHA_MIN, ALPHA_MAX]``)."""
+    alpha = float(alpha)
+    if not np.isfinite(alpha) or alpha <= 0:
+        raise ValueError(f"alpha must be finite and > 0, got {alpha}")
+    alpha = min(max(alpha, ALPHA_MIN), ALPHA_MAX)
+    return 2.0 * math.log(alpha / ALPHA_MIN) / math.log(ALPHA_MAX / ALPHA_MIN) - 1.0
+
+
+class AlphaObserver:
+    """Builds the alpha policy's observation (module docstring) from a stream of states.
+
+    Call :meth:`reset` with the start states, :meth:`update` with the states after every race
+    step (``dt`` s apart), :meth:`observation` whenever a decision is due. The env and
+    :class:`agents.MetaAlphaAgent` both use it, so the policy sees the same thing in both.
+    """
+
+    def __init__(self, track: Track, dt: float = DT, ego: str = EGO, opponent: str = OPPONENT):
+        self.track, self.dt, self.ego, self.opponent = track, float(dt), ego, opponent
+        self.reset(None)
+
+    def reset(self, states) -> None:
+        """Start a race from ``states`` (``{car: 6-state}``; ``None`` only clears)."""
+        self._previous = None if states is None else self._pair(states)
+        self._behaviour = np.zeros(4)  # acc, yield, acc_ema, yield_ema
+
+    def _pair(self, states) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            ego = np.asarray(states[self.ego], dtype=float).reshape(-1)
+            opp = np.asarray(states[self.opponent], dtype=float).reshape(-1)
+        except KeyError as exc:
+            raise KeyError(f"states must contain {self.ego!r} and {self.opponent!r}, got {sorted(states)}") from exc
+        if ego.shape != (6,) or opp.shape != (6,) or not (np.isfinite(ego).all() and np.isfinite(opp).all()):
+            raise ValueError("states must be finite 6-states [v, e_psi, s, e_y, X, Y]")
+        return ego, opp
+
+    def update(self, states) -> None:
+        """Take the states one race step after the previous ones; updates the opponent's behaviour."""
+        ego, opp = self._pair(states)
+        if self._previous is None:
+            raise ValueError("AlphaObserver.update before reset")
+        _, opp_before = self._previous
+        acc = (opp[0] - opp_before[0]) / self.dt
+        away = 1.0 if opp[3] >= ego[3] else -1.0
+        lateral = away * (opp[3] - opp_before[3]) / self.dt
+        b = self._behaviour
+        self._behaviour = np.array([acc, lateral, EMA_WEIGHT * acc + (1 - EMA_WEIGHT) * b[2],
+                                    EMA_WEIGHT * lateral + (1 - EMA_WEIGHT) * b[3]])
+        self._previous = (ego, opp)
+
+    def observation(self, alpha: float, time_left: float) -> np.ndarray:
+        """The observation for the latest states, the ego's current ``alpha`` and ``time_left`` in [0, 1]."""
+        if self._previous is None:
+            raise ValueError("AlphaObserver.observation before reset")
+        ego, opp = self._previous
+        H = self.track.half_width
+        kappa = [self.track.kappa_theta_scalar(ego[2] + d)[0] for d in LOOKAHEAD]
+        row = [self.track.signed_gap(ego[2], opp[2]), ego[3] / H, opp[3] / H, ego[0], opp[0] - ego[0],
+               ego[1], opp[1], *kappa, *self._behaviour, alpha_to_action(alpha), time_left]
+        return np.array(row, dtype=np.float32)
 
 
 def load_policy(model_path: str | Path):
@@ -45,7 +159,8 @@ class MetaAlphaAgent(GNEMPCAgent):
     """GNE-MPC agent whose alpha comes from a trained policy every ``k`` steps.
 
     Args:
-        model_path: the policy ``.zip`` (or pass an already loaded ``model``).
+        model_path: the policy ``.zip`` (default the shipped :data:`DEFAULT_MODEL`), or pass
+            an already loaded ``model``.
         agent_id: own car (the ego the policy was trained as, ``car_0``); opponent: the other car.
         track: a :class:`Track` or a built-in name.
         k: steps between alpha decisions (the env's ``k``); default: the ``k`` the policy was
@@ -57,21 +172,19 @@ class MetaAlphaAgent(GNEMPCAgent):
     ``alphas`` lists the alpha used at every step of the current race.
     """
 
-    def __init__(self, model_path: str | Path | None = None, agent_id: str = "car_0", track="L", k: int | None = None,
-                 steps: int = RACE_STEPS, opponent: str = "car_1", model=None, **kwargs):
+    def __init__(self, model_path: str | Path | None = DEFAULT_MODEL, agent_id: str = EGO, track="L",
+                 k: int | None = None, steps: int = RACE_STEPS, opponent: str = OPPONENT, model=None, **kwargs):
         if "alpha" in kwargs:
             raise ValueError("MetaAlphaAgent takes its alpha from the policy; do not pass alpha")
         if k is None:
             k = policy_k(model_path)
-        for name, value in (("k", k), ("steps", steps)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        k, steps = positive_int("k", k), positive_int("steps", steps)
         if model is None:
             if model_path is None:
                 raise ValueError("give model_path or model")
             model = load_policy(model_path)
         super().__init__(agent_id, track=track, alpha=1.0, **kwargs)
-        self.model, self.k, self.steps = model, int(k), int(steps)
+        self.model, self.k, self.steps = model, k, steps
         self.observer = AlphaObserver(self.game.track, self.game.dt, ego=agent_id, opponent=opponent)
         self.alphas: list[float] = []
         self._t = 0

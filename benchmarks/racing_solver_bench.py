@@ -1,4 +1,4 @@
-"""Reliability and speed of the racing-game solve on random two-car L-track starts (RACING.md).
+"""Reliability and speed of the racing-game solve on random two-car L-track starts (``docs/racing.md``).
 
 The DG-SQP-style study: seeded random starts from ``sample_reliability_start`` (car_0
 ``s ~ U[0, L]``, ``e_y ~ U[-(H-0.1), H-0.1]``, ``v ~ U[1.5, 2.5]``; car_1 within 0.55 m,

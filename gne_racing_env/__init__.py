@@ -1,9 +1,13 @@
 """gne-racing: non-normalized Generalized Nash Equilibria and game-theoretic racing.
 
-Subpackages:
-    games   -- racing-agnostic GNEP builder, parametric MCP, our own MCP solvers, certificates
-    racing  -- tracks, the kinematic bicycle, the racing dynamic game
-    envs    -- the PettingZoo racing env and the Gymnasium alpha-selection env
+Layers, each importing only from the ones above it in this list (a test checks it):
+    games    -- racing-agnostic GNEP builder, parametric MCP, our own MCP solvers, certificates
+    racing   -- tracks, the kinematic bicycle, contact, start samplers, the racing dynamic game
+    envs     -- the PettingZoo racing env and its rendering (simulation only)
+    agents   -- (top-level package) GNE-MPC and baseline controllers, opponents, the meta-policy agent
+    study    -- experiments built from agents: races, Monte Carlo, evaluation, sweeps, the
+                AlphaSelect task env, plots
+    commands -- the ``gne-race`` subcommands (``cli``)
 
 The racing env is importable from the top level (loaded on first use, so that
 ``import gne_racing_env.games`` stays light)::
@@ -11,15 +15,15 @@ The racing env is importable from the top level (loaded on first use, so that
     from gne_racing_env import parallel_env
     env = parallel_env(track="L", n_cars=2, render_mode=None)
 
-Importing the package registers the Gymnasium id ``AlphaSelect-v0`` (the env's module loads
-on ``gymnasium.make``).
+Importing the package registers the Gymnasium id ``AlphaSelect-v0`` (the task env's module,
+:mod:`gne_racing_env.study.alpha_select`, loads on ``gymnasium.make``).
 """
 import gymnasium as _gymnasium
 
 __version__ = "0.1.0"
 
 if "AlphaSelect-v0" not in _gymnasium.registry:
-    _gymnasium.register(id="AlphaSelect-v0", entry_point="gne_racing_env.envs.alpha_select:AlphaSelectEnv")
+    _gymnasium.register(id="AlphaSelect-v0", entry_point="gne_racing_env.study.alpha_select:AlphaSelectEnv")
 
 _LAZY = {"parallel_env": "envs", "env": "envs", "RacingEnv": "envs", "save_episode": "envs",
          "Track": "racing", "make_track": "racing", "TRACK_NAMES": "racing", "Vehicle": "racing",

@@ -1,36 +1,26 @@
-"""The ``gne-race`` command.
+"""gne-race: the paper's experiments, races and studies.
 
-Every subcommand is a function ``run(args) -> int`` registered in ``COMMANDS`` together with
-an ``add_arguments(parser)`` function. User errors (``ValueError``/``KeyError``) become a
-one-line message on stderr and exit status 2, never a traceback.
+Every subcommand is a :class:`~gne_racing_env.commands.Command` of :data:`COMMANDS`. User errors
+(``ValueError``/``KeyError``) become a one-line message on stderr and exit status 2, never a
+traceback.
 """
 from __future__ import annotations
 
 import argparse
 import sys
-from typing import Callable
 
-# name -> (help, add_arguments, run); filled in by the subcommand modules below.
-COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {}
+from .commands import evaluate, examples, montecarlo, race, sweep
 
-
-def command(name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None]):
-    """Decorator registering ``run(args) -> int`` as subcommand ``name``."""
-
-    def register(run):
-        COMMANDS[name] = (help, add_arguments, run)
-        return run
-
-    return register
+COMMANDS = (race.DEMO, race.RACE, montecarlo.COMMAND, sweep.COMMAND, examples.COMMAND, evaluate.COMMAND)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gne-race", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, (help_text, add_arguments, run) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        add_arguments(p)
-        p.set_defaults(run=run)
+    for command in COMMANDS:
+        p = sub.add_parser(command.name, help=command.help, description=command.help)
+        command.add_arguments(p)
+        p.set_defaults(run=command.run)
     return parser
 
 
@@ -47,9 +37,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gne-race {args.command}: interrupted", file=sys.stderr)
         return 130
 
-
-# Subcommand modules register themselves on import.
-from gne_racing_env import commands  # noqa: E402,F401
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -8,7 +8,7 @@ from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent, NormalizedAgent
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
-from gne_racing_env.racing.sweep import frenet_state
+from gne_racing_env.study.sweep import frenet_state
 from gne_racing_env.racing.track import TRACK_NAMES, make_track
 from gne_racing_env.racing.vehicle import VehicleParams
 

@@ -4,13 +4,12 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import gne_racing_env.envs  # noqa: F401  (registers AlphaSelect-v0)
-from gne_racing_env.envs.alpha_select import (ALPHA_MAX, ALPHA_MIN, CRASH_PENALTY, EMA_WEIGHT, OBS_DIM, WIN_REWARD,
-                                              AlphaObserver, AlphaSelectEnv, action_to_alpha, alpha_to_action)
+import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0)
+from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, EMA_WEIGHT, OBS_DIM, AlphaObserver, action_to_alpha, alpha_to_action
+from agents.opponents import (ALPHA_RANGES, OPPONENT_TYPES, OpponentSpec, parse_population, sample_opponent,
+                              switch_steps)
 from gne_racing_env.racing.track import make_track
-from gne_racing_env.study.opponents import (ALPHA_RANGES, OPPONENT_TYPES, OpponentSpec,
-                                            parse_population, sample_opponent, switch_steps)
-from gne_racing_env.study.race import signed_gap
+from gne_racing_env.study.alpha_select import CRASH_PENALTY, WIN_REWARD, AlphaSelectEnv
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +123,7 @@ def test_reset_is_seeded(env):
     np.testing.assert_array_equal(o1, o2)
     assert i1["opponent"] == i2["opponent"]
     states = env.race.states
-    assert o1[0] == pytest.approx(signed_gap(env.track, states["car_0"][2], states["car_1"][2]), abs=1e-6)
+    assert o1[0] == pytest.approx(env.track.signed_gap(states["car_0"][2], states["car_1"][2]), abs=1e-6)
     assert o1[15] == 1.0 and o1[14] == 0.0
 
 

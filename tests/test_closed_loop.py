@@ -10,7 +10,8 @@ import pytest
 
 from agents import GNEMPCAgent
 from gne_racing_env.study.montecarlo import StudyConfig, sample_starts
-from gne_racing_env.study.race import EGO, OPPONENT, make_race_env, run_race
+from agents import EGO, OPPONENT
+from gne_racing_env.study.race import make_race_env, run_race
 
 STARTS = sample_starts(StudyConfig(runs=4, seed=1))
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from gne_racing_env.envs.contact import ContactModel, bump
+from gne_racing_env.racing.contact import ContactModel, bump
 from gne_racing_env.racing import Track, make_track
 from gne_racing_env.racing.scenarios import start_is_clear
 

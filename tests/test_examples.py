@@ -62,7 +62,7 @@ def test_harker_corner_is_a_third_mcp_solution():
 
 
 def test_examples_command_json(tmp_path, capsys):
-    assert {"examples", "demo"} <= set(COMMANDS)
+    assert {"examples", "demo"} <= {command.name for command in COMMANDS}
     path = tmp_path / "out" / "examples.json"
     assert main(["examples", "--json", str(path)]) == 0
     out = capsys.readouterr().out

@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 
 from agents.meta_alpha import MetaAlphaAgent
-from gne_racing_env.envs.alpha_select import AlphaSelectEnv, action_to_alpha
-from gne_racing_env.study.opponents import Opponent, OpponentSpec
-from gne_racing_env.study.race import EGO, OPPONENT, run_race
+from agents import EGO, OPPONENT, Opponent, OpponentSpec
+from agents.meta_alpha import OBS_DIM, action_to_alpha
+from gne_racing_env.study.alpha_select import AlphaSelectEnv
+from gne_racing_env.study.race import run_race
 
 
 class RecordingPolicy:
@@ -59,7 +60,13 @@ def test_agent_arguments():
     with pytest.raises(ValueError):
         MetaAlphaAgent(model=RecordingPolicy(), k=0)
     with pytest.raises(ValueError):
-        MetaAlphaAgent()
+        MetaAlphaAgent(model_path=None)
+
+
+def test_default_agent_plays_the_shipped_policy():
+    agent = MetaAlphaAgent()
+    assert agent.k == 5  # the decision interval the shipped policy was trained with (its .json)
+    assert agent.model.observation_space.shape == (OBS_DIM,)
 
 
 def _episode(model, seed):

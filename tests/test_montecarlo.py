@@ -7,7 +7,6 @@ import pytest
 from gne_racing_env.cli import main
 from gne_racing_env.racing.track import make_track
 from gne_racing_env.study.montecarlo import STRATEGIES, StudyConfig, run_study, sample_starts
-from gne_racing_env.study.race import signed_gap
 
 CONFIG = StudyConfig(runs=3, seed=7, steps=4)
 
@@ -44,7 +43,7 @@ def test_pairing_uses_the_same_start(study):
     track = make_track("L")
     for race, start in zip(results["races"], sample_starts(CONFIG)):
         assert np.allclose(race["start"]["car_0"], start["car_0"])
-        gap0 = signed_gap(track, start["car_0"][2], start["car_1"][2])
+        gap0 = track.signed_gap(start["car_0"][2], start["car_1"][2])
         for strategy in STRATEGIES:  # both strategies start from exactly this gap
             assert race[strategy]["initial_gap"] == pytest.approx(gap0, abs=1e-9)
         assert -1.75 - 1e-9 <= gap0 <= -1.5 + 1e-9

@@ -5,7 +5,7 @@ import pytest
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.horizon import KAPPA_BLEND, CarHorizon, SmoothedTrack
 from gne_racing_env.racing.scenarios import sample_reliability_start
-from gne_racing_env.racing.sweep import alpha_grid, alpha_sweep, frenet_state
+from gne_racing_env.study.sweep import alpha_grid, alpha_sweep, frenet_state
 from gne_racing_env.racing.track import make_track
 from gne_racing_env.racing.vehicle import VehicleParams
 
@@ -95,13 +95,13 @@ def test_costs_are_the_papers(l_game):
 def test_shifted_warm_start_converges_in_a_few_iterations(l_game):
     rng = np.random.default_rng(11)
     start = sample_reliability_start(l_game.track, rng)
-    first = l_game.solve(start, alpha=0.5)
+    first = l_game.solve(start, factors=l_game.alpha_factors("car_1", 0.5))
     assert first.converged
     assert l_game.mcp is l_game.gnep.compiled().mcp  # the shortcut names the solved problem
     nxt = {c: l_game.cars[c].vehicle.step(start[c], first.inputs[c][0]) for c in l_game.players}
     guess = l_game.shift(first, nxt)
     np.testing.assert_allclose(guess.x["car_0"][:-6], first.solution.x["car_0"][6:])
-    again = l_game.solve(nxt, alpha=0.5, initial_guess=guess)
+    again = l_game.solve(nxt, factors=l_game.alpha_factors("car_1", 0.5), initial_guess=guess)
     assert again.converged and again.iterations <= 30
     # the shifted plan predicted the new solution's first stages closely
     assert np.max(np.abs(again.states["car_0"][1:5, 2] - first.states["car_0"][2:6, 2])) < 0.05
@@ -159,9 +159,11 @@ def test_bad_input_is_rejected(straight_game):
     with pytest.raises(ValueError):
         straight_game.solve({**good, "car_1": [1.0, 2.0]})
     with pytest.raises(ValueError):
-        straight_game.solve(good, alpha=1.0, factors={"car_0": 1.0})
+        straight_game.solve(good, factors={"car_0": 1.0, "car_1": 0.0})
     with pytest.raises(ValueError):
-        straight_game.solve(good, alpha=0.0)
+        straight_game.alpha_factors("car_1", 0.0)
+    with pytest.raises(KeyError):
+        straight_game.alpha_factors("car_7", 1.0)
     with pytest.raises(ValueError):
         RacingGame(track, n_cars=1)
     with pytest.raises(ValueError):

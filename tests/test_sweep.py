@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gne_racing_env.cli import main
-from gne_racing_env.racing.sweep import PAPER_STARTS, alpha_grid, alpha_sweep, paper_start
+from gne_racing_env.study.sweep import PAPER_STARTS, alpha_grid, alpha_sweep, paper_start
 from gne_racing_env.racing.track import make_track
 
 

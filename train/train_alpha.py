@@ -22,8 +22,9 @@ from pathlib import Path
 import gymnasium
 from tqdm import tqdm
 
-from gne_racing_env.envs.alpha_select import (ALPHA_MAX, ALPHA_MIN, CRASH_PENALTY, RACE_STEPS, alpha_to_action,
-                                              check_crash_penalty)
+from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, RACE_STEPS, alpha_to_action
+from agents.opponents import parse_population
+from gne_racing_env.study.alpha_select import CRASH_PENALTY, check_crash_penalty
 
 MODEL_NAME = "alpha_ppo.zip"
 #: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
@@ -43,7 +44,7 @@ def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_pe
 
     def thunk():
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        import gne_racing_env.envs  # noqa: F401  (registers AlphaSelect-v0)
+        import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0)
 
         env = gymnasium.make("AlphaSelect-v0", population=population, k=k, steps=steps, crash_penalty=crash_penalty)
         env.reset(seed=seed + rank)
@@ -132,7 +133,6 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
-    from gne_racing_env.study.opponents import parse_population
 
     if steps < 1 or n_envs < 1:
         raise ValueError(f"steps and n_envs must be >= 1, got {steps}, {n_envs}")

@@ -5,12 +5,14 @@ import argparse
 import os
 from pathlib import Path
 
-from gne_racing_env.cli import command
+from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS
+
+from ..study.evaluate import FIXED_ALPHAS, EvalConfig, markdown_table, run_evaluation
+from ..study.runner import BACKENDS
+from . import Command
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    from gne_racing_env.study.evaluate import DEFAULT_MODEL, FIXED_ALPHAS, RACE_STEPS
-
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained policy .zip (default: shipped)")
     parser.add_argument("--episodes", type=int, default=100, help="held-out races (default 100)")
     parser.add_argument("--seed", type=int, default=1000, help="seed of the held-out races (default 1000)")
@@ -20,19 +22,18 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--k", type=int, default=None,
                         help="race steps per policy decision (default: as the policy was trained)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel workers")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gne_racing_env.study.evaluate import EvalConfig, markdown_table, run_evaluation
-
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
                         alphas=tuple(args.alphas), steps=args.steps, k=args.k)
-    results = run_evaluation(config, args.out, workers=args.workers)
+    results = run_evaluation(config, args.out, workers=args.workers, backend=args.backend)
     print(markdown_table(results))
     print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'win_rate_by_opponent.png'} "
           f"and {args.out / 'meta_alpha_over_time.png'}")
     return 0
 
 
-command("evaluate", "the RL alpha meta-policy vs fixed alphas on the opponent population", _add_arguments)(_run)
+COMMAND = Command("evaluate", "the RL alpha meta-policy vs fixed alphas on the opponent population", _add_arguments, _run)

@@ -6,7 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from gne_racing_env.cli import command
+from ..games.examples import example_records, selection_records
+from . import Command
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,8 +37,6 @@ def render(records: list[dict], tol: float) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gne_racing_env.games.examples import example_records, selection_records
-
     if not args.tol > 0:
         raise ValueError(f"--tol must be positive, got {args.tol}")
     records = example_records() + selection_records()
@@ -49,5 +48,5 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if all(r["max_abs_error"] <= args.tol for r in records) else 1
 
 
-command("examples", "the paper's analytic examples: computed vs closed-form equilibria and selections",
-        _add_arguments)(_run)
+COMMAND = Command("examples", "the paper's analytic examples: computed vs closed-form equilibria and selections",
+                  _add_arguments, _run)

@@ -5,7 +5,9 @@ import argparse
 import os
 from pathlib import Path
 
-from gne_racing_env.cli import command
+from ..study.montecarlo import STRATEGIES, StudyConfig, run_study
+from ..study.runner import BACKENDS, check_backend
+from . import Command
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,15 +18,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--track", default="L", help="track name (default L)")
     parser.add_argument("--steps", type=int, default=20, help="closed-loop steps of 0.1 s (default 20)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel workers")
-    parser.add_argument("--backend", choices=("local", "ray"), default="local", help="local processes or Ray")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/montecarlo"), help="output directory")
 
 
 def _run(args: argparse.Namespace) -> int:
-    from gne_racing_env.study.montecarlo import STRATEGIES, StudyConfig, run_study
-
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_backend(args.backend, args.workers)
     config = StudyConfig(runs=args.runs, seed=args.seed, ego_alpha=args.ego_alpha,
                          opponent_alpha=args.opponent_alpha, track=args.track, steps=args.steps)
     results = run_study(config, args.out, workers=args.workers, backend=args.backend)
@@ -44,4 +43,5 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-command("montecarlo", "the paper's paired Monte Carlo study: normalized vs non-normalized ego", _add_arguments)(_run)
+COMMAND = Command("montecarlo", "the paper's paired Monte Carlo study: normalized vs non-normalized ego",
+                  _add_arguments, _run)

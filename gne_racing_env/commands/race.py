@@ -11,9 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from gne_racing_env.cli import command
-from gne_racing_env.study.race import AGENT_KINDS
+from agents import EGO, OPPONENT
 
+from ..envs.rendering import save_episode
+from ..racing.scenarios import sample_paper_mc
+from ..racing.track import make_track
+from ..study.race import AGENT_KINDS, make_agent, make_race_env, run_race
+from . import Command
 
 
 def _positive(text: str) -> float:
@@ -40,10 +44,6 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
 
 def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None) -> int:
     """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``."""
-    from gne_racing_env.racing.track import make_track
-    from gne_racing_env.study.race import EGO, OPPONENT, make_agent, make_race_env, run_race
-    from gne_racing_env.racing.scenarios import sample_paper_mc
-
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
     env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
@@ -65,8 +65,6 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
         print("  (solved in CasADi's virtual machine: the game's C version is compiling in the background, "
               "~40 s once per machine; later runs use it)")
     if gif is not None:
-        from gne_racing_env.envs.rendering import save_episode
-
         gif.parent.mkdir(parents=True, exist_ok=True)
         save_episode(result.frames, gif, fps=1.0 / env.dt)
         print(f"saved {gif}")
@@ -84,6 +82,10 @@ def _run_demo(args: argparse.Namespace) -> int:
                           None if args.no_gif else args.gif)
 
 
-command("race", "one race between two agents (GNE-MPC or a baseline) with a GIF", _add_race_arguments)(_run_race)
-command("demo", "the main job: ego alpha=0.05 vs a normalized opponent on the L track, saved as race.gif",
-        lambda p: _add_race_arguments(p, demo=True))(_run_demo)
+def _add_demo_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_race_arguments(parser, demo=True)
+
+
+RACE = Command("race", "one race between two agents (GNE-MPC or a baseline) with a GIF", _add_race_arguments, _run_race)
+DEMO = Command("demo", "the main job: ego alpha=0.05 vs a normalized opponent on the L track, saved as race.gif",
+               _add_demo_arguments, _run_demo)

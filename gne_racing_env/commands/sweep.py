@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from gne_racing_env.cli import command
+from ..study.sweep import alpha_grid, alpha_sweep, write_sweep
+from . import Command
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -15,14 +16,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alpha-max", type=float, default=1e2, help="largest alpha, > 1 (default: 100)")
 
 
-@command("sweep", "solve the two-car racing game over alpha (car_1's factor / car_0's), certify, plot",
-         _add_arguments)
-def run(args: argparse.Namespace) -> int:
-    from gne_racing_env.racing.sweep import alpha_grid, alpha_sweep, write_sweep
-
+def _run(args: argparse.Namespace) -> int:
     result = alpha_sweep(args.track, alpha_grid(args.n_alpha, args.alpha_min, args.alpha_max), progress=True)
     paths = write_sweep(result, args.out)
-    print("| alpha | status | certified | J car_0 | J car_1 |\n|---:|---|---|---:|---:|")
+    print("| alpha of car_1 | status | certified | J car_0 | J car_1 |\n|---:|---|---|---:|---:|")
     for a, s, c in zip(result.alphas, result.solutions, result.certified):
         print(f"| {a:.4g} | {s.status} | {'yes' if c else 'no'} | {s.costs['car_0']:+.4f} | {s.costs['car_1']:+.4f} |")
     jumps = ", ".join(f"{result.alphas[k - 1]:.3g} -> {result.alphas[k]:.3g}" for k in result.jumps) or "none"
@@ -31,3 +28,7 @@ def run(args: argparse.Namespace) -> int:
     for path in paths:
         print(f"wrote {path}")
     return 0 if all(s.converged for s in result.solutions) else 1
+
+
+COMMAND = Command("sweep", "solve the two-car racing game over car_1's alpha (its factor over car_0's), certify, plot",
+                  _add_arguments, _run)

@@ -1,5 +1,4 @@
-"""Environments: the PettingZoo racing ParallelEnv, its contact model and rendering, and the
-Gymnasium alpha-selection env ``AlphaSelect-v0`` (registered by ``import gne_racing_env``)."""
+"""Simulation: the PettingZoo racing ParallelEnv and its rendering (no solver runs here)."""
 from .racing_env import RacingEnv, env, parallel_env
 from .rendering import Renderer, save_episode
 

@@ -59,10 +59,11 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from ..checks import positive_int
+from ..racing.contact import ContactModel, bump
 from ..racing.scenarios import SCENARIOS, TWO_CAR_SCENARIOS
-from ..racing.track import Track, make_track
-from ..racing.vehicle import Vehicle, VehicleParams
-from .contact import ContactModel, bump
+from ..racing.track import make_track
+from ..racing.vehicle import DT, Vehicle, VehicleParams
 from .rendering import CAR_COLORS, Renderer
 
 __all__ = ["RacingEnv", "parallel_env", "env"]
@@ -89,19 +90,15 @@ class RacingEnv(ParallelEnv):
     metadata = {"name": "gne_racing_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10,
                 "is_parallelizable": True}
 
-    def __init__(self, track="L", n_cars: int = 2, render_mode: str | None = None, dt: float = 0.1,
+    def __init__(self, track="L", n_cars: int = 2, render_mode: str | None = None, dt: float = DT,
                  substeps: int = 10, max_steps: int = 300, vehicle_params=None, v_max=None,
                  lookahead=(0.5, 1.0, 2.0), bump: bool = False, render_width: int = 800):
-        self.track = track if isinstance(track, Track) else make_track(track)
-        if int(n_cars) != n_cars or n_cars < 1:
-            raise ValueError(f"n_cars must be a positive integer, got {n_cars}")
-        n = self.n_cars = int(n_cars)
+        self.track = make_track(track)
+        n = self.n_cars = positive_int("n_cars", n_cars)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
-        if int(max_steps) != max_steps or max_steps < 1:
-            raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
-        self.max_steps = int(max_steps)
+        self.max_steps = positive_int("max_steps", max_steps)
         self.bump = bool(bump)
         self.params = self._resolve_params(vehicle_params, v_max, n)
         self.lookahead = np.asarray(lookahead, dtype=float).reshape(-1)
@@ -368,8 +365,7 @@ class RacingEnv(ParallelEnv):
             row = [v, (e_psi + pi) % (2 * pi) - pi, e_y, s % L if closed else s]
             for j in self._others_list[i]:
                 other = xs[j]
-                ds = other[2] - s
-                row += [(ds + L / 2) % L - L / 2 if closed else ds, other[3] - e_y, other[0] - v,
+                row += [self.track.signed_gap(other[2], s), other[3] - e_y, other[0] - v,
                         (other[1] - e_psi + pi) % (2 * pi) - pi]
             row += [kappa_at(s + d)[0] for d in self._lookahead_list]
             out[self.possible_agents[i]] = np.array(row, dtype=np.float32)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .ipopt import ipopt_solver
+
 #: IPOPT statuses accepted as a computed best response.
 _OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 
@@ -79,29 +81,28 @@ def verify(game, sol, tol: float = 1e-6) -> CertificateReport:
 
 def _best_response_nlps(game) -> dict:
     """One IPOPT solver per player, parametrized by the other players' variables and the parameters."""
-    if game._certificate_cache is not None:
-        return game._certificate_cache
-    c = game.compiled()
-    P = c.p_sym
-    shared = ca.vertcat(*game._shared) if game._shared else ca.SX(0, 1)
+    return game.derived("best_response_nlps", lambda: _build_best_response_nlps(game))
+
+
+def _build_best_response_nlps(game) -> dict:
+    P = game.compiled().p_sym
+    shared = game.shared_rows()
+    problems = {name: game.player_problem(name) for name in game.players}
     out = {}
-    for name, player in game._players.items():
-        others = [q.x for q in game._players.values() if q is not player]
+    for name, player in problems.items():
+        others = [q.x for q in problems.values() if q is not player]
         h = ca.vertcat(*player.equalities) if player.equalities else ca.SX(0, 1)
         g = ca.vertcat(*player.inequalities) if player.inequalities else ca.SX(0, 1)
         cons = ca.vertcat(h, g, shared)
         q = ca.vertcat(*others, P)
         nlp = {"x": player.x, "p": q, "f": player.cost, "g": cons}
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-8, "ipopt.max_iter": 1000,
-                "ipopt.bound_relax_factor": 0.0, "ipopt.constr_viol_tol": 1e-10}
         out[name] = {
-            "solver": ca.nlpsol(f"best_response_{name}", "ipopt", nlp, opts),
+            "solver": ipopt_solver(f"best_response_{name}", nlp, tol=1e-10, acceptable_tol=1e-8, max_iter=1000,
+                                   bound_relax_factor=0.0, constr_viol_tol=1e-10),
             "lbx": player.lb, "ubx": player.ub,
             "lbg": np.concatenate([np.zeros(h.numel()), np.full(g.numel() + shared.numel(), -np.inf)]),
             "ubg": np.zeros(cons.numel()),
             "inequality": np.arange(cons.numel()) >= h.numel(),
             "g": ca.Function(f"constraints_{name}", [player.x, q], [cons]),
         }
-    game._certificate_cache = out
     return out

@@ -78,7 +78,7 @@ def alpha_factors(alpha: float, players: Sequence[str]) -> dict[str, float]:
 
     ``alpha`` is the factor of the SECOND player (``players[1]``, the "ego") divided by the
     factor of the first (``players[0]``, the opponent) on every shared row — the paper's racing
-    convention, and ARCHITECTURE.md's "an agent's alpha = own factor / opponent's": the second
+    convention, and the project's one ``alpha``: an agent's own factor over its opponent's; the second
     player is the agent. ``alpha = 1`` is the normalized equilibrium; ``alpha < 1`` lowers the
     second player's price on the shared constraints, i.e. makes it more aggressive;
     ``alpha > 1`` makes it more yielding. Raises ``ValueError`` unless there are exactly two

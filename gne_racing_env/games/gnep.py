@@ -27,8 +27,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..checks import positive_int
 from . import branches, certificate
 from .factors import FactorSpec, factor_matrix
+from .mcp import ParametricMCP
 
 #: Initial value of the inequality and shared multipliers in a cold start.
 COLD_DUAL = 0.1
@@ -58,6 +60,20 @@ class Solution:
     iterations: int
     solve_time: float
     method: str
+
+
+@dataclass(frozen=True)
+class PlayerProblem:
+    """One player's declared problem: ``min cost(x, others, params)`` over ``x`` subject to
+    ``equalities == 0``, ``inequalities <= 0`` and ``lb <= x <= ub`` (SX expressions)."""
+
+    name: str
+    x: ca.SX
+    cost: ca.SX | None
+    equalities: tuple
+    inequalities: tuple
+    lb: np.ndarray
+    ub: np.ndarray
 
 
 @dataclass
@@ -117,7 +133,7 @@ class GNEP:
         self._params: dict[str, ca.SX] = {}
         self._shared: list[ca.SX] = []
         self._compiled: _Compiled | None = None
-        self._certificate_cache = None  # best-response NLPs, owned by certificate.py
+        self._derived: dict = {}  # artefacts built from the declaration (see derived)
 
     # ----------------------------------------------------------------- declaration
     @property
@@ -135,6 +151,23 @@ class GNEP:
         """Number of shared rows (entries of ``sigma``)."""
         return sum(s.numel() for s in self._shared)
 
+    def player_problem(self, player: str) -> PlayerProblem:
+        """Player ``player``'s own optimization problem as declared (its variables, cost,
+        private constraints and bounds); the shared rows are :meth:`shared_rows`."""
+        p = self._player(player)
+        return PlayerProblem(p.name, p.x, p.cost, tuple(p.equalities), tuple(p.inequalities), p.lb, p.ub)
+
+    def shared_rows(self) -> ca.SX:
+        """Every shared constraint row ``s(x) <= 0`` in one SX column (empty if none)."""
+        return ca.vertcat(*self._shared) if self._shared else ca.SX(0, 1)
+
+    def derived(self, key: str, build):
+        """``build()`` cached under ``key`` until the game's declaration changes (used by the
+        certificate's best-response NLPs, built once per game)."""
+        if key not in self._derived:
+            self._derived[key] = build()
+        return self._derived[key]
+
     def variables(self, player: str) -> ca.SX:
         """The player's variables (SX column)."""
         return self._player(player).x
@@ -151,7 +184,7 @@ class GNEP:
             raise ValueError(f"player name must be a non-empty string, got {name!r}")
         if name in self._players:
             raise ValueError(f"player {name!r} already exists")
-        n = _positive_int(n, f"size of player {name!r}")
+        n = positive_int(f"size of player {name!r}", n)
         x = ca.SX.sym(name, n)
         self._players[name] = _Player(name, x, lb=np.full(n, -np.inf), ub=np.full(n, np.inf))
         self._invalidate()
@@ -163,7 +196,7 @@ class GNEP:
             raise ValueError(f"parameter name must be a non-empty string, got {name!r}")
         if name in self._params:
             raise ValueError(f"parameter {name!r} already exists")
-        p = ca.SX.sym(name, _positive_int(n, f"size of parameter {name!r}"))
+        p = ca.SX.sym(name, positive_int(f"size of parameter {name!r}", n))
         self._params[name] = p
         self._invalidate()
         return p
@@ -171,7 +204,7 @@ class GNEP:
     def set_cost(self, player: str, expr) -> None:
         """Player's scalar cost ``J_i``; may depend on every player's variables and the parameters."""
         p = self._player(player)
-        expr = self._expression(expr, f"cost of {player!r}", self._all_symbols())
+        expr = self.expression(expr, f"cost of {player!r}", self._all_symbols())
         if expr.shape != (1, 1):
             raise ValueError(f"cost of {player!r} must be scalar, got shape {expr.shape}")
         p.cost = expr
@@ -189,7 +222,7 @@ class GNEP:
 
     def add_shared_constraint(self, s) -> None:
         """Shared inequality ``s(x) <= 0`` (vector allowed), owned by every player; one ``sigma`` per row."""
-        expr = ca.vec(self._expression(s, "shared constraint", self._all_symbols()))
+        expr = ca.vec(self.expression(s, "shared constraint", self._all_symbols()))
         if expr.numel():
             self._shared.append(expr)
             self._invalidate()
@@ -322,12 +355,14 @@ class GNEP:
 
     def _invalidate(self) -> None:
         self._compiled = None
-        self._certificate_cache = None
+        self._derived = {}
 
     def _all_symbols(self) -> list[ca.SX]:
         return [p.x for p in self._players.values()] + list(self._params.values())
 
-    def _expression(self, expr, what: str, allowed: list[ca.SX]) -> ca.SX:
+    def expression(self, expr, what: str, allowed: list[ca.SX]) -> ca.SX:
+        """``expr`` as an SX expression of the ``allowed`` symbols only, else ``ValueError``
+        naming ``what`` (e.g. ``"selection objective"``) and the free symbols."""
         if isinstance(expr, ca.MX):
             raise ValueError(f"{what} must be a CasADi SX expression (or a number), not MX")
         try:
@@ -342,15 +377,13 @@ class GNEP:
         return expr
 
     def _private(self, p: _Player, expr, kind: str, target: list) -> None:
-        expr = ca.vec(self._expression(expr, f"private {kind} of {p.name!r}",
+        expr = ca.vec(self.expression(expr, f"private {kind} of {p.name!r}",
                                        [p.x] + list(self._params.values())))
         if expr.numel():
             target.append(expr)
             self._invalidate()
 
     def _build(self) -> _Compiled:
-        from .mcp import ParametricMCP
-
         if not self._players:
             raise ValueError("the game has no players")
         for p in self._players.values():
@@ -442,10 +475,6 @@ class GNEP:
             solve_time=float(res.solve_time), method=str(res.method))
 
 
-def _positive_int(n, what: str) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
-        raise ValueError(f"{what} must be a positive integer, got {n!r}")
-    return int(n)
 
 
 def _vector(value, n: int, what: str, broadcast: bool = False) -> np.ndarray:

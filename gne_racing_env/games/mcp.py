@@ -24,40 +24,17 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from .buffered import BufferedFunction
 from .jit import BackgroundCompile, compile_functions, jit_mode
 from .solvers import MCPResult, natural_residual, solve_mcp
 from .solvers.base import check_bounds, check_point
-
-
-class _BufferedFunction:
-    """A CasADi ``Function`` ``(z, theta) -> out`` evaluated through fixed numpy buffers.
-
-    ``out`` holds the output's structural nonzeros (column-major = CSC order). Not
-    thread-safe: one instance owns its buffers.
-    """
-
-    def __init__(self, fn: ca.Function):
-        self.fn = fn
-        self.z = np.zeros(fn.nnz_in(0))
-        self.theta = np.zeros(fn.nnz_in(1))
-        self.out = np.zeros(fn.nnz_out(0))
-        self._buf, self._eval = fn.buffer()
-        self._buf.set_arg(0, memoryview(self.z))
-        self._buf.set_arg(1, memoryview(self.theta))
-        self._buf.set_res(0, memoryview(self.out))
-
-    def __call__(self, z: np.ndarray) -> np.ndarray:
-        """Output nonzeros at ``z`` with the currently set ``theta`` (a fresh array)."""
-        self.z[:] = z
-        self._eval()
-        return self.out.copy()
 
 
 class _BoundJacobian:
     """``dF/dz`` with ``theta`` fixed: ``jac(z)`` gives CSC, ``jac.values(z)`` only its
     nonzeros on the fixed pattern ``(indptr, indices)`` (the solvers' fast path)."""
 
-    def __init__(self, fn: _BufferedFunction, indptr: np.ndarray, indices: np.ndarray):
+    def __init__(self, fn: BufferedFunction, indptr: np.ndarray, indices: np.ndarray):
         self.values = fn
         self.indptr, self.indices = indptr, indices
         self.n = indptr.size - 1
@@ -122,7 +99,7 @@ class ParametricMCP:
                     raise
         elif mode == "background":
             self._background = BackgroundCompile(functions[:2], name)
-        self._F, self._J, self._P = (_BufferedFunction(f) for f in functions)
+        self._F, self._J, self._P = (BufferedFunction(f) for f in functions)
         self._adopt_compiled()
         self._J_indptr = np.asarray(pattern.colind(), dtype=np.int32)
         self._J_indices = np.asarray(pattern.row(), dtype=np.int32)
@@ -137,7 +114,7 @@ class ParametricMCP:
             return
         functions = self._background.poll()
         if functions is not None:
-            self._F, self._J = _BufferedFunction(functions[0]), _BufferedFunction(functions[1])
+            self._F, self._J = BufferedFunction(functions[0]), BufferedFunction(functions[1])
             self.compiled, self._background = True, None
         elif self._background.failed:
             self._background = None
@@ -202,8 +179,8 @@ class ParametricMCP:
         if self._raw is not None:
             F, J = self._raw
             return (lambda z: np.asarray(F(z), dtype=float).reshape(-1)), J
-        self._F.theta[:] = th
-        self._J.theta[:] = th
+        self._F.inputs[1][:] = th
+        self._J.inputs[1][:] = th
         return self._F, _BoundJacobian(self._J, self._J_indptr, self._J_indices)
 
     def residual(self, z, theta=None) -> np.ndarray:
@@ -221,7 +198,7 @@ class ParametricMCP:
         if self._raw is not None:
             return sp.csc_matrix((self.n, 0))
         z = check_point(z, self.n, "z")
-        self._P.theta[:] = self._theta(theta)
+        self._P.inputs[1][:] = self._theta(theta)
         return sp.csc_matrix((self._P(z), self._P_indices, self._P_indptr), shape=(self.n, self.n_theta))
 
     def natural_residual(self, z, theta=None) -> float:

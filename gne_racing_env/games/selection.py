@@ -185,7 +185,7 @@ def _objective(game, objective):
     if callable(objective) and not isinstance(objective, (ca.SX, ca.MX, ca.DM)):
         return (lambda sol: float(objective(sol))), None
     c = game.compiled()
-    expr = game._expression(objective, "selection objective", [c.x_sym, c.p_sym])
+    expr = game.expression(objective, "selection objective", [c.x_sym, c.p_sym])
     if expr.shape != (1, 1):
         raise ValueError(f"selection objective must be scalar, got shape {expr.shape}")
     f = ca.Function("J0", [c.x_sym, c.p_sym], [expr, ca.gradient(expr, c.x_sym)])

@@ -25,20 +25,54 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import combinations
 
 import casadi as ca
 import numpy as np
 
-from ..games import GNEP, Solution, alpha_factors, factor_matrix
+from ..checks import positive_float, positive_int
+from ..games import GNEP, Solution, factor_matrix
 from ..games.gnep import COLD_DUAL
+from ..games.ipopt import ipopt_solver
 from .horizon import LANE_ROWS, S, STAGE_SIZE, CarHorizon
 from .track import Track
-from .vehicle import VehicleParams
+from .vehicle import DT, VehicleParams
 
 #: Dynamics rows (Frenet states) per step and car.
 _ROWS_PER_STEP = 4
+
+
+@dataclass(frozen=True)
+class GameConfig:
+    """The racing game's settings other than the track and the cars (SI units).
+
+    ``horizon``: prediction steps ``N``; ``dt``: step length (s); ``beta``: input-effort
+    weight; ``d_safe``: minimal centre distance (m) between two cars (two discs of
+    ``d_safe/2``); ``substeps``: RK4 sub-steps per step in the prediction model;
+    ``lane_margin``: clearance (m) the predicted car bodies keep from the track edges.
+    The defaults are the paper's game (:data:`PAPER_GAME`); the closed-loop agents play
+    :data:`agents.base.CLOSED_LOOP_GAME`.
+    """
+
+    horizon: int = 10
+    dt: float = DT
+    beta: float = 0.1
+    d_safe: float = 0.4
+    substeps: int = 1
+    lane_margin: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "horizon", positive_int("horizon", self.horizon))
+        object.__setattr__(self, "substeps", positive_int("substeps", self.substeps))
+        for name in ("dt", "beta", "d_safe"):
+            object.__setattr__(self, name, positive_float(name, getattr(self, name)))
+        if not (np.isfinite(self.lane_margin) and self.lane_margin >= 0):
+            raise ValueError(f"lane_margin must be a non-negative number of metres, got {self.lane_margin!r}")
+
+
+#: The paper's racing game (section VII): N = 10, dt = 0.1 s, beta = 0.1, d_safe = 0.4 m, no edge margin.
+PAPER_GAME = GameConfig()
 
 
 @dataclass(frozen=True)
@@ -97,33 +131,30 @@ class RacingGame:
     Args:
         track: a :class:`Track`.
         n_cars: number of cars (players ``car_0 .. car_{n-1}``), at least 2.
-        horizon: prediction steps ``N``; dt: step length (s); beta: input-effort weight.
-        d_safe: minimal centre distance (m) between two cars (two discs of ``d_safe/2``).
         vehicle_params: one :class:`VehicleParams` for every car, or a sequence of one per
             car (e.g. different top speeds); default ``VehicleParams()``.
-        substeps: RK4 sub-steps per step in the prediction model.
-        lane_margin: clearance (m) the predicted car bodies keep from the track edges
-            (default 0: the paper's game; closed-loop agents keep a margin, see :mod:`agents.base`).
+        config: the :class:`GameConfig` (default :data:`PAPER_GAME`); keyword ``overrides``
+            (``horizon=4``, ``d_safe=0.45``, ...) replace single fields of it.
         jit: compile the game's MCP to C (:class:`~gne_racing_env.games.mcp.ParametricMCP`;
             default ``None``: in the background, once per machine and configuration, ~40 s
             for two cars; the solves use CasADi's virtual machine until it is ready).
     """
 
-    def __init__(self, track: Track, n_cars: int = 2, horizon: int = 10, dt: float = 0.1, beta: float = 0.1,
-                 d_safe: float = 0.4, vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
-                 substeps: int = 1, lane_margin: float = 0.0, jit: bool | None = None):
+    def __init__(self, track: Track, n_cars: int = 2,
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
+                 config: GameConfig = PAPER_GAME, jit: bool | None = None, **overrides):
         if not isinstance(track, Track):
             raise ValueError(f"track must be a Track, got {type(track).__name__}")
         if isinstance(n_cars, bool) or not isinstance(n_cars, (int, np.integer)) or n_cars < 2:
             raise ValueError(f"n_cars must be an integer >= 2, got {n_cars!r}")
-        for name, value in (("beta", beta), ("d_safe", d_safe)):
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if not isinstance(config, GameConfig):
+            raise ValueError(f"config must be a GameConfig, got {type(config).__name__}")
+        self.config = replace(config, **overrides)
         self.track, self.n_cars = track, int(n_cars)
-        self.horizon, self.dt, self.beta, self.d_safe = int(horizon), float(dt), float(beta), float(d_safe)
         self.vehicle_params = _params_per_car(vehicle_params, self.n_cars)
         self.players: tuple[str, ...] = tuple(f"car_{i}" for i in range(self.n_cars))
-        self.cars = {name: CarHorizon(track, p, horizon, dt, substeps, lane_margin)
+        c = self.config
+        self.cars = {name: CarHorizon(track, p, c.horizon, c.dt, c.substeps, c.lane_margin)
                      for name, p in zip(self.players, self.vehicle_params)}
         self.pairs = list(combinations(self.players, 2))
         self._potential = None
@@ -152,18 +183,38 @@ class RacingGame:
                             for a, b in self.pairs for pi, pj in zip(pos[a], pos[b])])
 
     @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    @property
+    def beta(self) -> float:
+        return self.config.beta
+
+    @property
+    def d_safe(self) -> float:
+        return self.config.d_safe
+
+    @property
     def mcp(self):
         """The game's :class:`~gne_racing_env.games.mcp.ParametricMCP` (built on first use):
         its ``compiled`` / ``compiling`` / ``wait_compiled()`` tell whether solves run in C."""
         return self.gnep.compiled().mcp
 
     # ------------------------------------------------------------------ inputs
-    def factors(self, alpha: float) -> dict[str, float]:
-        """Two-car factors from the paper's ``alpha`` (``A_car_0 = I``, ``A_car_1 = alpha I``).
+    def alpha_factors(self, car: str, alpha: float) -> dict[str, float]:
+        """Per-car factors in which ``car`` plays ``alpha`` (its factor over every other car's, all 1).
 
-        ``alpha`` is ``car_1``'s factor over ``car_0``'s: ``< 1`` makes ``car_1`` more aggressive.
+        ``alpha`` is the agent's: ``< 1`` makes ``car`` more aggressive, ``1`` is the
+        normalized equilibrium. The paper's racing ``alpha`` is ``alpha_factors("car_1", alpha)``.
         """
-        return alpha_factors(alpha, self.players)
+        if car not in self.players:
+            raise KeyError(f"unknown car {car!r}; the game has {list(self.players)}")
+        alpha = positive_float("alpha", alpha)
+        return {name: (alpha if name == car else 1.0) for name in self.players}
 
     def unwrap(self, states) -> dict[str, np.ndarray]:
         """Validated 6-states ``{car: (6,)}``; on closed tracks ``s`` within half a lap of ``car_0``'s.
@@ -188,9 +239,9 @@ class RacingGame:
                 raise ValueError(f"state of {name!r} must be 6 finite numbers [v, e_psi, s, e_y, X, Y], got {states[name]!r}")
             out[name] = x.copy()
         if self.track.closed:
-            L, ref = self.track.length, out[self.players[0]][2]
+            ref = out[self.players[0]][2]
             for name in self.players[1:]:
-                out[name][2] = ref + (out[name][2] - ref + L / 2) % L - L / 2
+                out[name][2] = ref + self.track.signed_gap(out[name][2], ref)
         return out
 
     # ------------------------------------------------------------------ starts
@@ -258,10 +309,8 @@ class RacingGame:
         # IPOPT only starts the MCP solver, whose Newton steps converge fast from near a solution:
         # tol 1e-4 and the adaptive barrier update cut its iterations from 16 to 11 (median, L
         # track) for 1-4 more MCP iterations, ~10-20% less CPU per cold solve
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-4,
-                "ipopt.mu_strategy": "adaptive", "ipopt.max_iter": 200}
         self._potential = {
-            "solver": ca.nlpsol("racing_potential", "ipopt", nlp, opts),
+            "solver": ipopt_solver("racing_potential", nlp, tol=1e-4, mu_strategy="adaptive", max_iter=200),
             "lbx": np.concatenate([car.lb for car in self.cars.values()]),
             "ubx": np.concatenate([car.ub for car in self.cars.values()]),
             "lbg": np.concatenate([np.zeros(h.numel()), np.full(g.numel(), -np.inf)]),
@@ -296,21 +345,18 @@ class RacingGame:
                         solve_time=0.0, method="guess")
 
     # ------------------------------------------------------------------ solving
-    def solve(self, states, *, alpha: float | None = None, factors=None, initial_guess: Solution | None = None,
+    def solve(self, states, *, factors=None, initial_guess: Solution | None = None,
               method: str = "auto", tol: float = 1e-6, max_iter: int | None = None,
               time_limit: float | None = None) -> RacingSolution:
         """Solve the game from the cars' current ``states``.
 
-        Give either ``alpha`` (two cars, see :meth:`factors`) or ``factors`` (a GNEP factor
-        specification; default normalized). ``initial_guess``: a :class:`Solution` from
+        ``factors``: per-car factors (``{"car_0": 1.0, "car_1": 0.05}``, or any GNEP factor
+        specification; :meth:`alpha_factors` builds them from one car's alpha; default
+        normalized). ``initial_guess``: a :class:`Solution` from
         :meth:`cold_start` (default) or :meth:`shift`, or a previous ``RacingSolution``'s
         ``solution`` (continuation in the factors). ``tol``: MCP natural residual (inf-norm).
         A failed solve comes back with ``converged=False`` and a ``status``.
         """
-        if alpha is not None and factors is not None:
-            raise ValueError("give alpha or factors, not both")
-        if alpha is not None:
-            factors = self.factors(alpha)
         x0 = self.unwrap(states)
         start = time.perf_counter()
         guess = self.cold_start(x0, factors) if initial_guess is None else initial_guess

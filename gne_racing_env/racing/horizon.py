@@ -41,8 +41,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..checks import positive_int
 from .track import Track
-from .vehicle import Vehicle, VehicleParams
+from .vehicle import DT, Vehicle, VehicleParams
 
 #: Variables per stage: ``[a, delta, v, e_psi, s, e_y]``.
 STAGE_SIZE = 6
@@ -92,10 +93,9 @@ class CarHorizon:
         substeps: RK4 sub-steps per step in the prediction.
     """
 
-    def __init__(self, track: Track, params: VehicleParams, horizon: int = 10, dt: float = 0.1, substeps: int = 1,
+    def __init__(self, track: Track, params: VehicleParams, horizon: int = 10, dt: float = DT, substeps: int = 1,
                  lane_margin: float = 0.0):
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        horizon = positive_int("horizon", horizon)
         if not np.isfinite(lane_margin) or lane_margin < 0:
             raise ValueError(f"lane_margin must be a non-negative number of metres, got {lane_margin!r}")
         self.track, self.params = track, params

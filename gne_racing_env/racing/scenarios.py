@@ -1,4 +1,4 @@
-"""Start-state samplers for races (RACING.md): the paper's Monte Carlo start, the solver study, a grid.
+"""Start-state samplers for races (``docs/racing.md``): the paper's Monte Carlo start, the solver study, a grid.
 
 Every sampler returns ``{agent: state}`` with full states ``[v, e_psi, s, e_y, X, Y]``
 (``s`` unwrapped: a car behind the start line of a loop has ``s < 0``), agents named
@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .contact import ContactModel
 from .track import Track
 from .vehicle import VehicleParams
 
@@ -28,9 +29,7 @@ def _state(track: Track, v: float, s: float, e_y: float, e_psi: float = 0.0) -> 
 
 
 @lru_cache(maxsize=8)
-def _contact_model(track: Track, sizes: tuple):
-    from ..envs.contact import ContactModel  # the contact model lives with the env
-
+def _contact_model(track: Track, sizes: tuple) -> ContactModel:
     return ContactModel(track, sizes)
 
 
@@ -70,7 +69,7 @@ def _sample_until_clear(track, draw):
 
 
 def sample_paper_mc(track: Track, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """The paper's randomized Monte Carlo start (RACING.md table), ``H`` the half width.
+    """The paper's randomized Monte Carlo start (the table in ``docs/racing.md``), ``H`` the half width.
 
     Opponent ``car_1``: ``s ~ U[0, L]``, ``v ~ U[1, 2]`` m/s. Ego ``car_0``: ``s`` behind by
     ``U[1.5, 1.75]`` m, ``v`` faster by ``U[0.25, 0.75]`` m/s, ``e_y ~ U[-H/3, H/3]``; the
@@ -91,7 +90,7 @@ def sample_paper_mc(track: Track, rng: np.random.Generator) -> dict[str, np.ndar
 
 
 def sample_reliability_start(track: Track, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """A random two-car start of the DG-SQP-style solver reliability study (RACING.md).
+    """A random two-car start of the DG-SQP-style solver reliability study (``docs/racing.md``).
 
     ``car_0``: ``s ~ U[0, L]``, ``e_y ~ U[-(H-0.1), H-0.1]``, ``v ~ U[1.5, 2.5]`` m/s;
     ``car_1``: ``s`` within ``U[-0.55, 0.55]`` m of car_0, its own ``e_y`` from the same

@@ -112,6 +112,13 @@ class Track:
             return np.mod(s, self.length)
         return np.asarray(s, dtype=float) if not np.isscalar(s) else float(s)
 
+    def signed_gap(self, s_a: float, s_b: float) -> float:
+        """``s_a - s_b`` (m); on a closed track the shortest signed distance, in ``[-L/2, L/2)``."""
+        d = float(s_a - s_b)
+        if self.closed:
+            d = (d + 0.5 * self.length) % self.length - 0.5 * self.length
+        return d
+
     def _locate(self, s):
         """(wrapped s, segment index, distance into the segment) for an array of ``s``.
 
@@ -327,13 +334,21 @@ _BUILTIN = {
 TRACK_NAMES: tuple[str, ...] = tuple(_BUILTIN)
 
 
-def make_track(name: str, **overrides) -> Track:
+def make_track(name: "str | Track", **overrides) -> Track:
     """A built-in track by name (``TRACK_NAMES``); ``overrides`` replace ``segments``, ``width``, ``closed``.
 
+    A :class:`Track` given instead of a name is returned as it is (no overrides allowed), so
+    that every API taking "a track or a built-in name" calls this one function.
+
     Raises:
-        ValueError: unknown name (the message lists the available ones) or unknown override.
+        ValueError: unknown name (the message lists the available ones), unknown override,
+            or something that is neither a name nor a Track.
     """
-    if name not in _BUILTIN:
+    if isinstance(name, Track):
+        if overrides:
+            raise ValueError("track options apply to built-in names only, not to a Track")
+        return name
+    if not isinstance(name, str) or name not in _BUILTIN:
         raise ValueError(f"unknown track {name!r}; available: {', '.join(TRACK_NAMES)}")
     allowed = {"segments", "width", "closed"}
     bad = set(overrides) - allowed

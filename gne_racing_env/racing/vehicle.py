@@ -1,4 +1,4 @@
-"""The kinematic bicycle in the Frenet frame of a track (RACING.md), numpy and CasADi from one definition.
+"""The kinematic bicycle in the Frenet frame of a track (``docs/racing.md``), numpy and CasADi from one definition.
 
 State ``x = [v, e_psi, s, e_y, X, Y]``: speed (m/s), heading error to the centre line
 (rad), arc length (m, may be unwrapped progress on loops), lateral offset (m, left
@@ -28,18 +28,22 @@ from dataclasses import dataclass, fields
 import casadi as ca
 import numpy as np
 
+from ..checks import positive_int
+from ..games.buffered import BufferedFunction
 from .track import Track
 
 __all__ = ["STATE_NAMES", "INPUT_NAMES", "VehicleParams", "vehicle_derivative", "rk4", "Vehicle"]
 
 STATE_NAMES = ("v", "e_psi", "s", "e_y", "X", "Y")
 INPUT_NAMES = ("a", "delta")
+#: Closed-loop step (s) of the simulator, the env and the games' prediction: the paper's 0.1 s (10 Hz).
+DT = 0.1
 _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Car parameters, SI units (BARC 1/10-scale car, RACING.md).
+    """Car parameters, SI units (BARC 1/10-scale car, ``docs/racing.md``).
 
     ``l_f``/``l_r``: centre of mass to front/rear axle (m); ``length``/``width``: body box for
     contact (m); ``a_min``/``a_max``: acceleration bounds (m/s^2); ``delta_max``: steering
@@ -140,27 +144,7 @@ def _check_steps(dt, substeps):
     dt = float(dt)
     if not np.isfinite(dt) or dt <= 0:
         raise ValueError(f"dt must be a positive number of seconds, got {dt}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps}")
-    return dt, int(substeps)
-
-
-class _BoundFunction:
-    """A CasADi Function evaluated on preallocated numpy arrays through ``Function.buffer()``."""
-
-    def __init__(self, f: ca.Function, in_shapes, out_shape):
-        self._buffer, self._evaluate = f.buffer()
-        self._inputs = [np.zeros(shape) for shape in in_shapes]
-        self._output = np.zeros(out_shape)
-        for i, array in enumerate(self._inputs):
-            self._buffer.set_arg(i, memoryview(array))
-        self._buffer.set_res(0, memoryview(self._output))
-
-    def __call__(self, *arrays) -> np.ndarray:
-        for bound, array in zip(self._inputs, arrays):
-            bound[...] = array
-        self._evaluate()
-        return self._output.copy()
+    return dt, positive_int("substeps", substeps)
 
 
 class Vehicle:
@@ -172,7 +156,7 @@ class Vehicle:
         dt: step length (s). substeps: RK4 sub-steps per step.
     """
 
-    def __init__(self, track: Track, params: VehicleParams = VehicleParams(), dt: float = 0.1, substeps: int = 10):
+    def __init__(self, track: Track, params: VehicleParams = VehicleParams(), dt: float = DT, substeps: int = 10):
         if not isinstance(track, Track):
             raise ValueError(f"track must be a Track, got {type(track).__name__}")
         if not isinstance(params, VehicleParams):
@@ -180,7 +164,7 @@ class Vehicle:
         self.track, self.params = track, params
         self.dt, self.substeps = _check_steps(dt, substeps)
         self._limits = np.array([params.a_min, params.a_max, params.delta_max, params.v_max])
-        self._batched: dict[int, _BoundFunction] = {}
+        self._batched: dict[int, BufferedFunction] = {}
         self._sim = self._simulator()
 
     def __getstate__(self):
@@ -223,7 +207,7 @@ class Vehicle:
         n = x.shape[0]
         slot = self._batched.get(n)
         if slot is None:
-            slot = self._batched[n] = _BoundFunction(self._sim.map(n), [(n, 6), (n, 2), (n, 4)], (n, 6))
+            slot = self._batched[n] = BufferedFunction(self._sim.map(n), [(n, 6), (n, 2), (n, 4)], (n, 6))
         return slot(x, u, limits)
 
     def step(self, x, u) -> np.ndarray:

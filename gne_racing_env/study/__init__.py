@@ -1,1 +1,3 @@
-"""Experiments on top of the racing layer: single races, the paired Monte Carlo study, statistics."""
+"""Experiments built from agents in envs: single races, one study runner (local processes or Ray),
+the paired Monte Carlo study, the alpha-policy evaluation, the alpha sweeps, the AlphaSelect
+task env, statistics and figures."""

@@ -21,23 +21,24 @@ mean final gap in m; McNemar tests of meta vs each fixed alpha; every race), ``t
 from __future__ import annotations
 
 import json
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from ..envs.alpha_select import RACE_STEPS
+from agents import EGO, OPPONENT, GNEMPCAgent, MetaAlphaAgent
+from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS, policy_k
+from agents.opponents import OPPONENT_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
+
+from ..checks import positive_float, positive_int
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
-from .opponents import OPPONENT_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
-from .race import EGO, OPPONENT, make_race_env, run_race
-from .stats import mcnemar_exact, wilson_interval
+from ..racing.vehicle import DT
+from .plots import plot_meta_alphas, plot_win_rates
+from .race import make_race_env, run_race
+from .runner import run_jobs
+from .stats import mcnemar_exact, outcome_rates
 
-#: The shipped policy (in the source tree; ``gne-race evaluate --model`` overrides it).
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "train" / "models" / "alpha_ppo.zip"
 FIXED_ALPHAS = (0.05, 0.2, 1.0, 5.0)
 
 
@@ -58,15 +59,13 @@ class EvalConfig:
 
     def __post_init__(self):
         if self.k is None:
-            from agents.meta_alpha import policy_k
-
             object.__setattr__(self, "k", policy_k(self.model))
         for name in ("episodes", "steps", "k"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not self.alphas or not all(np.isfinite(a) and a > 0 for a in self.alphas):
-            raise ValueError(f"fixed alphas must be positive numbers, got {self.alphas}")
+            positive_int(name, getattr(self, name))
+        if not self.alphas:
+            raise ValueError("give at least one fixed alpha")
+        for alpha in self.alphas:
+            positive_float("fixed alpha", alpha)
         if not Path(self.model).is_file():
             raise ValueError(f"no trained alpha policy at {self.model}")
         parse_population(self.population)
@@ -107,9 +106,10 @@ class Evaluator:
     """Races one case under every strategy; keeps its env, agents and policy between cases."""
 
     def __init__(self, config: EvalConfig):
-        from agents import GNEMPCAgent
-        from agents.meta_alpha import MetaAlphaAgent
+        import torch  # the policy's (rl extra); one thread: a worker forked after torch started
+        # its thread pool would otherwise deadlock, and the policy's MLP is tiny
 
+        torch.set_num_threads(1)
         self.config = config
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         params = self.env.params
@@ -135,55 +135,6 @@ class Evaluator:
         return record
 
 
-_EVALUATOR: Evaluator | None = None
-
-
-def _init_worker(config: EvalConfig) -> None:
-    global _EVALUATOR
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import torch
-
-    torch.set_num_threads(1)
-    _EVALUATOR = Evaluator(config)
-
-
-def _race_in_worker(case: Case) -> dict:
-    return _EVALUATOR.race(case)
-
-
-def race_cases(config: EvalConfig, cases, workers: int = 1, progress: bool = True) -> list[dict]:
-    """One record per case (in case order), raced on ``workers`` processes."""
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    bar = tqdm(total=len(cases), desc="evaluation", unit="case", disable=not progress)
-    records = []
-    try:
-        if workers == 1:
-            evaluator = Evaluator(config)
-            for case in cases:
-                records.append(evaluator.race(case))
-                bar.update()
-        else:
-            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(config,)) as pool:
-                for record in pool.map(_race_in_worker, cases):
-                    records.append(record)
-                    bar.update()
-    finally:
-        bar.close()
-    return records
-
-
-def _rates(rows: list[dict]) -> dict:
-    n = len(rows)
-    wins = sum(r["win"] for r in rows)
-    crashes = sum(r["crash"] for r in rows)
-    return {"races": n, "wins": wins, "win_rate": wins / n if n else float("nan"),
-            "win_ci95": list(wilson_interval(wins, n)), "crashes": crashes,
-            "crash_rate": crashes / n if n else float("nan"), "crash_ci95": list(wilson_interval(crashes, n)),
-            "offtrack_rate": float(np.mean([r["offtrack"] for r in rows])) if n else float("nan"),
-            "mean_final_gap": float(np.mean([r["final_gap"] for r in rows])) if n else float("nan")}
-
-
 def summarize(config: EvalConfig, records: list[dict]) -> dict:
     """The results document (module docstring) from the raced records."""
     types = sorted({r["opponent"]["kind"] for r in records}, key=OPPONENT_TYPES.index)
@@ -197,8 +148,8 @@ def summarize(config: EvalConfig, records: list[dict]) -> dict:
     names = config.strategies + ["best_fixed"]
     strategies = {}
     for name in names:
-        strategies[name] = {"overall": _rates([r[name] for r in records]),
-                            "by_opponent": {t: _rates([r[name] for r in rows]) for t, rows in by_type.items()}}
+        strategies[name] = {"overall": outcome_rates([r[name] for r in records]),
+                            "by_opponent": {t: outcome_rates([r[name] for r in rows]) for t, rows in by_type.items()}}
     meta_wins = [r["meta"]["win"] for r in records]
     paired = {}
     for name in names[1:]:
@@ -238,89 +189,26 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_win_rates(results: dict, path: Path) -> None:
-    """Grouped bars per opponent type and strategy: win rate with Wilson 95% error bars (top)
-    and mean final gap ``s_ego - s_opp`` in m (bottom)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    types = results["opponent_types"] + ["all"]
-    names = list(results["strategies"])
-    width = 0.8 / len(names)
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(max(7, 1.6 * len(types)), 6.5), sharex=True)
-    for j, name in enumerate(names):
-        s = results["strategies"][name]
-        rows = [s["by_opponent"][t] for t in types[:-1]] + [s["overall"]]
-        rate = np.array([r["win_rate"] for r in rows])
-        ci = np.array([r["win_ci95"] for r in rows])
-        x = np.arange(len(types)) + (j - (len(names) - 1) / 2) * width
-        color = "black" if name == "meta" else f"C{j}"
-        top.bar(x, rate, width, yerr=[rate - ci[:, 0], ci[:, 1] - rate], capsize=2, label=name, color=color)
-        bottom.bar(x, [r["mean_final_gap"] for r in rows], width, color=color)
-    top.set_ylabel("ego win rate")
-    top.set_ylim(0, 1)
-    top.set_title("Meta-policy vs fixed alpha per opponent type (95% Wilson intervals)")
-    top.legend(fontsize=8, ncol=3)
-    bottom.axhline(0.0, color="grey", lw=0.8)
-    bottom.set_ylabel("mean final gap (m)")
-    bottom.set_xticks(np.arange(len(types)), types)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def plot_meta_alphas(results: dict, path: Path) -> None:
-    """The meta-policy's alpha over the race (log scale), one panel per opponent type: every
-    race thin, the median over the races still running bold; for switching opponents coloured by which way
-    they switch. Shows whether the policy tells the opponents apart and reacts to a switch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    types = results["opponent_types"]
-    dt = 0.1
-    fig, axes = plt.subplots(1, len(types), figsize=(2.8 * len(types), 3.2), sharey=True, squeeze=False)
-    for ax, kind in zip(axes[0], types):
-        records = [r for r in results["records"] if r["opponent"]["kind"] == kind]
-        groups = {"": records}
-        if kind == "switching":
-            groups = {"aggressive -> yielding": [r for r in records if r["opponent"]["alpha"] < 1],
-                      "yielding -> aggressive": [r for r in records if r["opponent"]["alpha"] >= 1]}
-        for j, (label, rows) in enumerate(groups.items()):
-            color = "black" if not label else f"C{j}"
-            runs = [np.asarray(r["meta"]["alphas"]) for r in rows if r["meta"]["alphas"]]
-            for a in runs:
-                ax.plot(dt * np.arange(a.size), a, color=color, lw=0.4, alpha=0.25)
-            if runs:
-                padded = np.full((len(runs), max(a.size for a in runs)), np.nan)
-                for i, a in enumerate(runs):
-                    padded[i, :a.size] = a
-                ax.plot(dt * np.arange(padded.shape[1]), np.nanmedian(padded, axis=0), color=color, lw=2,
-                        label=label or None)
-        if kind == "switching":
-            ax.legend(fontsize=7)
-        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
-        ax.set_yscale("log")
-        ax.set_title(kind)
-        ax.set_xlabel("time (s)")
-    axes[0][0].set_ylabel("meta-policy alpha")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, progress: bool = True) -> dict:
+def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, backend: str = "local",
+                   progress: bool = True) -> dict:
     """Race every case, write ``results.json``, ``table.md``, ``win_rate_by_opponent.png`` and
-    ``meta_alpha_over_time.png`` to ``out``."""
+    ``meta_alpha_over_time.png`` to ``out``.
+
+    On Ctrl-C the cases finished so far are summarized and saved (``"complete": false``, no
+    figures) before ``KeyboardInterrupt`` propagates.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    records = race_cases(config, sample_cases(config), workers, progress)
-    results = summarize(config, records)
-    (out / "results.json").write_text(json.dumps(results, indent=1))
-    (out / "table.md").write_text(markdown_table(results))
+    records: list[dict] = []
+    try:
+        for record in run_jobs(Evaluator, config, sample_cases(config), workers, backend, progress, "evaluation"):
+            records.append(record)
+    finally:
+        if records:
+            results = summarize(config, records)
+            results["complete"] = len(records) == config.episodes
+            (out / "results.json").write_text(json.dumps(results, indent=1))
+            (out / "table.md").write_text(markdown_table(results))
     plot_win_rates(results, out / "win_rate_by_opponent.png")
-    plot_meta_alphas(results, out / "meta_alpha_over_time.png")
+    plot_meta_alphas(results, out / "meta_alpha_over_time.png", DT)
     return results

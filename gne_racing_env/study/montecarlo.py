@@ -11,18 +11,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from agents import EGO, OPPONENT, GNEMPCAgent
+
+from ..checks import positive_float, positive_int
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
-from .race import EGO, OPPONENT, make_race_env, run_race
-from .stats import mcnemar_exact, wilson_interval
+from .plots import plot_starts
+from .race import make_race_env, run_race
+from .runner import run_jobs
+from .stats import mcnemar_exact, outcome_rates
 
 STRATEGIES = ("normalized", "non_normalized")
 
@@ -43,14 +45,10 @@ class StudyConfig:
     time_limit: float = math.inf
 
     def __post_init__(self):
-        if int(self.runs) != self.runs or self.runs < 1:
-            raise ValueError(f"runs must be a positive integer, got {self.runs}")
-        if int(self.steps) != self.steps or self.steps < 1:
-            raise ValueError(f"steps must be a positive integer, got {self.steps}")
+        positive_int("runs", self.runs)
+        positive_int("steps", self.steps)
         for name in ("ego_alpha", "opponent_alpha"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name.replace('_', '-')} must be a positive number, got {value}")
+            positive_float(name.replace("_", "-"), getattr(self, name))
         make_track(self.track)  # unknown names raise ValueError listing the built-ins
 
     def alphas(self, strategy: str) -> tuple[float, float]:
@@ -69,8 +67,6 @@ class PairRacer:
     """Races one start under both strategies; keeps its env and agents between races."""
 
     def __init__(self, config: StudyConfig):
-        from agents import GNEMPCAgent
-
         self.config = config
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         params = self.env.params
@@ -80,56 +76,15 @@ class PairRacer:
         self.opponent = GNEMPCAgent(OPPONENT, track=self.env.track, alpha=config.opponent_alpha,
                                     vehicle_params=params, time_limit=config.time_limit)
 
-    def race(self, index: int, start: dict) -> dict:
+    def race(self, job: tuple[int, dict]) -> dict:
+        """The record of job ``(index, start)``: the start and each strategy's race summary."""
+        index, start = job
         record = {"index": index, "start": {a: np.asarray(x).tolist() for a, x in start.items()}}
         for strategy in STRATEGIES:
             ego = self.egos[self.config.alphas(strategy)[0]]
             result = run_race(self.env, {EGO: ego, OPPONENT: self.opponent}, start, steps=self.config.steps)
             record[strategy] = result.summary()
         return record
-
-
-_RACER: PairRacer | None = None
-
-
-def _init_worker(config: StudyConfig) -> None:
-    global _RACER
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _RACER = PairRacer(config)
-
-
-def _race_in_worker(job: tuple[int, dict]) -> dict:
-    return _RACER.race(*job)
-
-
-def run_races(config: StudyConfig, starts, workers: int = 1, backend: str = "local", progress: bool = True):
-    """Yield one record per start (in start order), racing on ``workers`` processes."""
-    jobs = list(enumerate(starts))
-    bar = tqdm(total=len(jobs), desc="races", unit="race", disable=not progress)
-    try:
-        if backend == "ray":
-            from .ray_backend import race_pairs_on_ray
-
-            for record in race_pairs_on_ray(config, jobs, workers):
-                bar.update()
-                yield record
-        elif backend != "local":
-            raise ValueError(f"unknown backend {backend!r}; use 'local' or 'ray'")
-        elif workers <= 1:
-            racer = PairRacer(config)
-            for job in jobs:
-                yield racer.race(*job)
-                bar.update()
-        else:
-            pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(config,))
-            try:
-                for record in pool.map(_race_in_worker, jobs):
-                    bar.update()
-                    yield record
-            finally:  # on Ctrl-C do not wait for the queued races
-                pool.shutdown(wait=False, cancel_futures=True)
-    finally:
-        bar.close()
 
 
 def summarize(config: StudyConfig, races: list[dict]) -> dict:
@@ -143,18 +98,12 @@ def summarize(config: StudyConfig, races: list[dict]) -> dict:
     for strategy in STRATEGIES:
         rows = [r[strategy] for r in races]
         wins[strategy] = np.array([r["win"] for r in rows], dtype=bool)
-        k = int(wins[strategy].sum())
         solves = sum(r["solves"][EGO] for r in rows)
         failures = sum(r["failures"][EGO] for r in rows)
         out["strategies"][strategy] = {
             "alpha": config.alphas(strategy)[0],
             "opponent_alpha": config.opponent_alpha,
-            "wins": k,
-            "win_rate": k / n if n else float("nan"),
-            "win_ci95": list(wilson_interval(k, n)),
-            "crash_rate": float(np.mean([r["crash"] for r in rows])) if n else float("nan"),
-            "offtrack_rate": float(np.mean([r["offtrack"] for r in rows])) if n else float("nan"),
-            "mean_final_gap": float(np.mean([r["final_gap"] for r in rows])) if n else float("nan"),
+            **outcome_rates(rows),
             "solver_failure_rate": failures / solves if solves else 0.0,
         }
     paired = mcnemar_exact(wins["normalized"], wins["non_normalized"])
@@ -174,14 +123,12 @@ def run_study(config: StudyConfig, out_dir, workers: int = 1, backend: str = "lo
     out_dir.mkdir(parents=True, exist_ok=True)
     races: list[dict] = []
     try:
-        for record in run_races(config, sample_starts(config), workers, backend, progress):
+        for record in run_jobs(PairRacer, config, enumerate(sample_starts(config)), workers, backend, progress):
             races.append(record)
     finally:
         results = summarize(config, races)
         (out_dir / "results.json").write_text(json.dumps(results, indent=1))
         if races:
-            from .plots import plot_starts
-
             plot_starts(make_track(config.track), races, out_dir / "starts.png",
                         {s: config.alphas(s)[0] for s in STRATEGIES})
     return results

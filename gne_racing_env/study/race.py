@@ -18,10 +18,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..envs import parallel_env
-from ..racing.track import Track
+from agents import EGO, OPPONENT, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent
 
-EGO, OPPONENT = "car_0", "car_1"
+from ..checks import positive_int
+from ..envs import parallel_env
+from ..racing.scenarios import PAPER_MC_V_MAX
+from ..racing.track import Track
 
 
 @dataclass
@@ -48,14 +50,6 @@ class RaceResult:
                 "failures": self.failures}
 
 
-def signed_gap(track: Track, s_ego: float, s_opp: float) -> float:
-    """``s_ego - s_opp`` (m); on a closed track the shortest signed distance in ``[-L/2, L/2)``."""
-    d = float(s_ego - s_opp)
-    if track.closed:
-        d = (d + 0.5 * track.length) % track.length - 0.5 * track.length
-    return d
-
-
 def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: bool = False,
              allow_contact: bool = False) -> RaceResult:
     """Race ``agents`` (one per env agent) for at most ``steps`` steps from ``initial_states``.
@@ -66,14 +60,13 @@ def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: b
     """
     if set(agents) != set(env.possible_agents):
         raise ValueError(f"need one agent for each of {env.possible_agents}, got {sorted(agents)}")
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+    steps = positive_int("steps", steps)
     for agent in agents.values():
         if hasattr(agent, "reset"):
             agent.reset()
     before = {name: _counters(a) for name, a in agents.items()}  # agents may count across races
     _, infos = env.reset(options={"initial_states": initial_states, "allow_contact": allow_contact})
-    initial_gap = signed_gap(env.track, infos[EGO]["state"][2], infos[OPPONENT]["state"][2])
+    initial_gap = env.track.signed_gap(infos[EGO]["state"][2], infos[OPPONENT]["state"][2])
     frames = [env.render()] if record else []
     crash, offtrack, opp_offtrack = bool(infos[EGO]["contact"]), False, False
     last = infos
@@ -118,15 +111,11 @@ AGENT_KINDS = ("gne", "blind", "ibr", "meta")
 def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
     ``ibr`` (iterated best response) or ``meta`` (GNE-MPC whose alpha comes from the shipped
-    policy, ``train/models/alpha_ppo.zip``; ``steps`` is the race length it is told). The
-    baselines and ``meta`` ignore ``alpha``."""
-    from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent
-
+    policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told).
+    The baselines and ``meta`` ignore ``alpha``."""
     if kind == "meta":
-        from .evaluate import DEFAULT_MODEL
-
         other = OPPONENT if agent_id == EGO else EGO
-        return MetaAlphaAgent(DEFAULT_MODEL, agent_id, track=track, steps=steps, opponent=other,
+        return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,
                               vehicle_params=vehicle_params)
 
     if kind == "gne":
@@ -138,6 +127,6 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
     raise ValueError(f"unknown agent kind {kind!r}; available: {', '.join(AGENT_KINDS)}")
 
 
-def make_race_env(track, v_max=(3.0, 2.85), render_mode=None, steps: int = 20):
+def make_race_env(track, v_max=PAPER_MC_V_MAX, render_mode=None, steps: int = 20):
     """The two-car env of the paper's races: ego ``car_0`` and opponent ``car_1`` top speeds ``v_max``."""
     return parallel_env(track=track, n_cars=2, v_max=v_max, render_mode=render_mode, max_steps=steps)

@@ -50,3 +50,19 @@ def mcnemar_exact(wins_a, wins_b) -> PairedComparison:
     return PairedComparison(
         both_win=int(np.sum(a & b)), only_a=only_a, only_b=only_b, neither=int(np.sum(~a & ~b)), p_value=p
     )
+
+
+def outcome_rates(rows: list[dict]) -> dict:
+    """Rates of race outcomes (records with ``win``, ``crash``, ``offtrack``, ``final_gap``):
+    ``races``, ``wins``, ``win_rate`` with its 95% Wilson interval ``win_ci95``, ``crashes``,
+    ``crash_rate`` with ``crash_ci95``, ``offtrack_rate`` and ``mean_final_gap`` (m); rates are
+    NaN when there are no rows."""
+    n = len(rows)
+    wins = sum(bool(r["win"]) for r in rows)
+    crashes = sum(bool(r["crash"]) for r in rows)
+    nan = float("nan")
+    return {"races": n, "wins": wins, "win_rate": wins / n if n else nan,
+            "win_ci95": list(wilson_interval(wins, n)), "crashes": crashes,
+            "crash_rate": crashes / n if n else nan, "crash_ci95": list(wilson_interval(crashes, n)),
+            "offtrack_rate": float(np.mean([r["offtrack"] for r in rows])) if n else nan,
+            "mean_final_gap": float(np.mean([r["final_gap"] for r in rows])) if n else nan}

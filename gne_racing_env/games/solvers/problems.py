@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..mcp import ParametricMCP
+
 
 def path_lcp() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(M, q, z*)`` of PATH's 4x4 LCP ``0 <= z ⟂ M z + q >= 0``."""
@@ -47,8 +49,6 @@ def random_monotone_lcp(rng: np.random.Generator, n: int, rank: int | None = Non
 def infeasible_mcp():
     """``ParametricMCP`` of ``min (x-1)^2``, ``min (y-1/2)^2`` with ``x, y >= 0`` and shared
     ``x + y <= -1``: ``z = [x, y, sigma]``, no solution exists."""
-    from ..mcp import ParametricMCP
-
     z = ca.SX.sym("z", 3)
     x, y, s = z[0], z[1], z[2]
     F = ca.vertcat(2 * (x - 1) + s, 2 * (y - 0.5) + s, -(x + y + 1))
@@ -110,8 +110,6 @@ def interacting_game(horizon: int = 10, dt: float = 0.2, d_safe: float = 0.6, u_
                      v_max: float = 2.0, w_goal: float = 1.0, w_u: float = 0.1, jit: bool | None = None,
                      name: str = "interacting_game") -> InteractingGame:
     """Build the two-player collision-avoidance game's KKT MCP once (see the module doc)."""
-    from ..mcp import ParametricMCP
-
     N = horizon
     theta = ca.SX.sym("theta", 14)
     q0 = [theta[0:4], theta[4:8]]

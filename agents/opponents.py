@@ -1,8 +1,8 @@
 """The opponent population of the alpha-selection study: who ``car_1`` is in a race.
 
 An opponent is an :class:`OpponentSpec` (a *type* and its alphas, drawn per race from a
-seeded generator) played by an :class:`Opponent` agent. ``alpha`` is ARCHITECTURE.md's:
-the opponent's own shared-multiplier factor over the ego's (``< 1`` aggressive, ``1``
+seeded generator) played by an :class:`Opponent` agent. ``alpha`` is the project's one
+convention: the opponent's own shared-multiplier factor over the ego's (``< 1`` aggressive, ``1``
 normalized, ``> 1`` yielding). The types (:data:`OPPONENT_TYPES`):
 
 =============  ==================================================================
@@ -13,7 +13,7 @@ normalized, ``> 1`` yielding). The types (:data:`OPPONENT_TYPES`):
                 (``logU[3, 20]``) at a step drawn uniformly from 30-70 % of the race
                 (:data:`SWITCH_WINDOW`; steps 6..14 of a 20-step race), or the reverse
                 (a fair coin)
-``blind``       the opponent-blind MPC baseline (:class:`agents.BlindMPCAgent`)
+``blind``       the opponent-blind MPC baseline (:class:`~agents.baselines.BlindMPCAgent`)
 =============  ==================================================================
 
 A *population* is a tuple of type names drawn uniformly; ``"mixed"`` is all five.
@@ -23,6 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from .baselines import BlindMPCAgent
+from .gne_mpc import GNEMPCAgent
 
 #: Type name -> log-uniform alpha range of the fixed-alpha GNE types.
 ALPHA_RANGES = {"aggressive": (0.05, 0.3), "normalized": (0.5, 2.0), "yielding": (3.0, 20.0)}
@@ -106,8 +109,6 @@ class Opponent:
     """
 
     def __init__(self, agent_id: str, track, vehicle_params, game=None):
-        from agents import BlindMPCAgent, GNEMPCAgent
-
         self.gne = GNEMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=game)
         self.blind = BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=self.gne.game)
         self.spec = OpponentSpec("normalized", 1.0, 1.0)

@@ -6,8 +6,10 @@ solve warm-started (primal and dual) from the previous converged one: continuati
 one branch of equilibria, so a jump between solution types shows up where a branch ends.
 Where the branch ends the next point is solved from a cold start; a point that no start
 solves is retried by continuation backwards from its right neighbour.
-``alpha`` is the paper's: ``car_1``'s factor over ``car_0``'s (``A_car_0 = I``,
-``A_car_1 = alpha I``); small ``alpha`` makes ``car_1`` aggressive, large ``alpha`` ``car_0``.
+The swept ``alpha`` is :data:`SWEPT_CAR`'s (``car_1``'s), in the project's one convention:
+its own factor over the other car's (``A_car_0 = I``, ``A_car_1 = alpha I``, the paper's
+racing ``alpha``); small ``alpha`` makes ``car_1`` aggressive, large ``alpha`` makes ``car_0``
+aggressive (``car_0``'s own alpha is ``1 / alpha``).
 Every solution is certified by best responses (:meth:`RacingGame.verify`).
 
 Figures (:func:`plot_sweep`): trajectories on the track per ``alpha`` (the normalized
@@ -20,10 +22,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ..games import jumps
-from .game import RacingGame, RacingSolution
-from .track import Track, make_track
+from ..racing.game import RacingGame, RacingSolution
+from ..racing.track import Track, make_track
+from .plots import plot_sweep
+
+#: The car whose alpha the sweep varies (the other car keeps factor 1).
+SWEPT_CAR = "car_1"
 
 #: The paper's kind of start per built-in track: ``(v, s, e_y)`` of ``car_0`` (ahead, slower), ``car_1``.
 #: On ``curve`` the cars reach the left turn (``s = 3 m``) together in the same lane, so
@@ -75,7 +82,9 @@ class SweepResult:
         """Every number of the sweep as plain JSON types."""
         return {
             "track": self.track.name,
-            "alpha_convention": "factor(car_1) / factor(car_0); alpha = 1 normalized",
+            "alpha_of": SWEPT_CAR,
+            "alpha_convention": "alpha of car_1: its factor over car_0's (< 1 aggressive, 1 normalized); "
+                                "car_0's alpha is 1 / alpha",
             "start": {car: x.tolist() for car, x in self.start.items()},
             "state_names": ["v", "e_psi", "s", "e_y", "X", "Y"],
             "dt": self.dt,
@@ -110,7 +119,7 @@ def alpha_sweep(track: Track | str, alphas: np.ndarray | None = None, start: dic
     :func:`paper_start`); ``game``: a built two-car :class:`RacingGame` on ``track`` to reuse;
     ``progress``: show a tqdm bar.
     """
-    track = make_track(track) if isinstance(track, str) else track
+    track = make_track(track)
     alphas = alpha_grid() if alphas is None else np.asarray(alphas, dtype=float)
     if alphas.ndim != 1 or alphas.size == 0 or np.any(alphas <= 0) or np.any(np.diff(alphas) <= 0):
         raise ValueError("alphas must be a non-empty increasing sequence of positive numbers")
@@ -120,21 +129,20 @@ def alpha_sweep(track: Track | str, alphas: np.ndarray | None = None, start: dic
     if game.n_cars != 2:
         raise ValueError("the alpha sweep is a two-car experiment")
     start = paper_start(track) if start is None else start
-    from tqdm import tqdm
 
     solutions, guess = [], None
     for alpha in tqdm(alphas, desc=f"alpha sweep on {track.name}", disable=not progress):
-        sol = game.solve(start, alpha=float(alpha), initial_guess=guess)
+        sol = game.solve(start, factors=game.alpha_factors(SWEPT_CAR, alpha), initial_guess=guess)
         for fresh in (None, game.lane_keeping_start(start)):  # the branch ended: start afresh
             if sol.converged:
                 break
-            sol = game.solve(start, alpha=float(alpha), initial_guess=fresh)
+            sol = game.solve(start, factors=game.alpha_factors(SWEPT_CAR, alpha), initial_guess=fresh)
         solutions.append(sol)
         if sol.converged:
             guess = sol.solution
     for k in reversed(range(len(alphas) - 1)):  # a point no start solved: continue back from its right
         if not solutions[k].converged and solutions[k + 1].converged:
-            solutions[k] = game.solve(start, alpha=float(alphas[k]), initial_guess=solutions[k + 1].solution)
+            solutions[k] = game.solve(start, factors=game.alpha_factors(SWEPT_CAR, alphas[k]), initial_guess=solutions[k + 1].solution)
     certified, gaps = [], []
     for sol in solutions:
         report = game.verify(sol) if sol.converged else None
@@ -145,98 +153,9 @@ def alpha_sweep(track: Track | str, alphas: np.ndarray | None = None, start: dic
                        int(np.argmin(np.abs(np.log(alphas)))), game.dt)
 
 
-def plot_sweep(result: SweepResult, out_dir: str | Path) -> list[Path]:
-    """Write ``trajectories.png``, ``profiles.png`` and ``costs.png`` into ``out_dir``; return their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    norm = LogNorm(result.alphas[0], result.alphas[-1])
-    maps = {"car_0": plt.get_cmap("Blues"), "car_1": plt.get_cmap("Greens")}
-    styles = {"car_0": "-", "car_1": "--"}
-
-    def color(car, k):
-        if k == result.normalized:
-            return "black"
-        return maps[car](0.35 + 0.65 * norm(result.alphas[k]))
-
-    ok = [k for k, s in enumerate(result.solutions) if s.converged]
-    paths = []
-
-    fig, ax = plt.subplots(figsize=(9, 5))
-    s_all = np.concatenate([s.states[c][:, 2] for k in ok for s in [result.solutions[k]] for c in s.states])
-    lo, hi = s_all.min() - 0.5, s_all.max() + 0.5
-    s_line = np.linspace(lo, hi, 200)
-    for e in (-result.track.half_width, result.track.half_width):
-        X, Y, _ = result.track.frenet_to_global(s_line, np.full_like(s_line, e))
-        ax.plot(X, Y, color="gray", lw=1.5)
-    X, Y, _ = result.track.frenet_to_global(s_line, np.zeros_like(s_line))
-    ax.plot(X, Y, color="gray", lw=0.8, ls=":")
-    for k in ok:
-        for car, x in result.solutions[k].states.items():
-            lw = 2.0 if k == result.normalized else 1.0
-            ax.plot(x[:, 4], x[:, 5], styles[car], color=color(car, k), lw=lw, zorder=3 if k == result.normalized else 2)
-    for car, x in result.start.items():
-        ax.plot(x[4], x[5], "o", color=maps[car](0.9), label=f"{car} start")
-    ax.set_aspect("equal")
-    ax.set_xlabel("X (m)")
-    ax.set_ylabel("Y (m)")
-    ax.set_title(f"{result.track.name}: predicted trajectories per alpha (car_0 solid blue, car_1 dashed green, "
-                 f"normalized black)", fontsize=9)
-    ax.legend(loc="best", fontsize=8)
-    _colorbar(fig, ax, norm, "Greys")
-    paths.append(_save(fig, out / "trajectories.png"))
-
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
-    t = np.arange(result.solutions[0].states["car_0"].shape[0]) * result.dt
-    for col, car in enumerate(("car_0", "car_1")):
-        for k in ok:
-            s = result.solutions[k]
-            lw = 2.0 if k == result.normalized else 1.0
-            axes[0, col].plot(t, s.states[car][:, 0], color=color(car, k), lw=lw)
-            axes[1, col].step(t[:-1], s.inputs[car][:, 1], where="post", color=color(car, k), lw=lw)
-        axes[0, col].set_title(f"{car}: speed (m/s)")
-        axes[1, col].set_title(f"{car}: steering (rad)")
-        axes[1, col].set_xlabel("prediction time (s)")
-    paths.append(_save(fig, out / "profiles.png"))
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for car in ("car_0", "car_1"):
-        ax.semilogx(result.alphas, result.costs(car), styles[car] + "o", ms=3, color=maps[car](0.8), label=f"J of {car}")
-    for k in result.jumps:
-        ax.axvline(np.sqrt(result.alphas[k - 1] * result.alphas[k]), color="red", lw=0.8, ls=":")
-    ax.axvline(1.0, color="black", lw=0.8)
-    ax.set_xlabel("alpha = factor(car_1) / factor(car_0)")
-    ax.set_ylabel("cost J")
-    ax.set_title(f"{result.track.name}: costs vs alpha (black: normalized, red: jumps)", fontsize=9)
-    ax.legend()
-    paths.append(_save(fig, out / "costs.png"))
-    return paths
-
-
 def write_sweep(result: SweepResult, out_dir: str | Path) -> list[Path]:
     """Figures (:func:`plot_sweep`) and ``sweep.json`` (:meth:`SweepResult.to_json`) into ``out_dir``."""
     paths = plot_sweep(result, out_dir)
     path = Path(out_dir) / "sweep.json"
     path.write_text(json.dumps(result.to_json(), indent=1))
     return paths + [path]
-
-
-def _colorbar(fig, ax, norm, cmap):
-    import matplotlib.pyplot as plt
-
-    bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, fraction=0.03)
-    bar.set_label("alpha (darker = larger)")
-
-
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path

@@ -1,38 +1,21 @@
 """``AlphaSelect-v0``: choose the ego's aggressiveness ``alpha`` online against an unknown opponent.
 
 A single-agent Gymnasium env over the two-car racing env. The ego (``car_0``) is a
-GNE-MPC agent (:class:`agents.GNEMPCAgent`) whose ``alpha`` (ARCHITECTURE.md: own factor
-over the opponent's; ``< 1`` aggressive, ``> 1`` yielding) is the action, re-chosen every
+GNE-MPC agent (:class:`agents.GNEMPCAgent`) whose ``alpha`` (own factor over the
+opponent's; ``< 1`` aggressive, ``> 1`` yielding) is the action, re-chosen every
 ``k`` race steps of 0.1 s. The opponent (``car_1``) is drawn per episode from an opponent
-population (:mod:`gne_racing_env.study.opponents`: fixed-alpha GNE-MPC agents over a log
+population (:mod:`agents.opponents`: fixed-alpha GNE-MPC agents over a log
 range, agents that switch aggressiveness mid-race, the opponent-blind MPC), the start from
 the paper's Monte Carlo sampler (:func:`sample_paper_mc`, top speeds :data:`PAPER_MC_V_MAX`),
 both from the env's seeded generator.
 
 **Action**: one float in ``[-1, 1]``, mapped log-uniformly to ``alpha`` in
-``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`action_to_alpha`; ``0`` is ``alpha = 1``).
-Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
+``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`agents.meta_alpha.action_to_alpha`; ``0`` is
+``alpha = 1``). Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
 
-**Observation** (float32, length :data:`OBS_DIM`), built by :class:`AlphaObserver` (shared
-with :class:`agents.MetaAlphaAgent`) from the cars' states only::
-
-    [0]  gap          s_ego - s_opp (m), the shortest signed distance along the track
-    [1]  e_y_ego / H  ego lateral offset over the half width (left positive)
-    [2]  e_y_opp / H  opponent lateral offset over the half width
-    [3]  v_ego        ego speed (m/s)
-    [4]  dv           v_opp - v_ego (m/s)
-    [5]  e_psi_ego    ego heading error (rad)
-    [6]  e_psi_opp    opponent heading error (rad)
-    [7:10] kappa      track curvature at s_ego + 0.5, 1, 2 m (1/m)
-    [10] acc_opp      the opponent's acceleration over the last step (m/s^2)
-    [11] yield_opp    the opponent's lateral speed away from the ego over the last step
-                      (m/s; > 0: it moves out of the ego's way)
-    [12] acc_ema      exponential average of acc_opp (weight EMA_WEIGHT on the newest)
-    [13] yield_ema    exponential average of yield_opp
-    [14] action       the ego's current alpha as an action value (log scale, 0 = alpha 1)
-    [15] time_left    race steps left over the race length (1 at the start, 0 at the end)
-
-The behaviour entries are 0 before the first step.
+**Observation**: :data:`agents.meta_alpha.OBS_DIM` float32 entries built by
+:class:`agents.meta_alpha.AlphaObserver` from the cars' states only (the layout is
+documented there; :class:`agents.MetaAlphaAgent` builds the same one in races).
 
 **Reward** per decision (m and unitless bonuses): the change of the gap ``s_ego - s_opp``
 over the decision's race steps; at the end of the race ``+WIN_REWARD`` for a win (ego
@@ -56,25 +39,21 @@ observed, so this is a true terminal state) or at an ego crash / off-track.
 """
 from __future__ import annotations
 
-import math
 import numbers
 
 import gymnasium
 import numpy as np
 from gymnasium.spaces import Box
 
+from agents import EGO, OPPONENT, GNEMPCAgent
+from agents.meta_alpha import OBS_DIM, RACE_STEPS, AlphaObserver, action_to_alpha
+from agents.opponents import Opponent, OpponentSpec, parse_population, sample_opponent
+
+from ..checks import positive_int
+from ..envs import parallel_env
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import Track, make_track
-from ..study.opponents import Opponent, OpponentSpec, parse_population, sample_opponent
-from ..study.race import EGO, OPPONENT, signed_gap
-from .racing_env import parallel_env
 
-ALPHA_MIN, ALPHA_MAX = 0.02, 50.0
-OBS_DIM = 16
-#: Default race length in steps of 0.1 s (6 s).
-RACE_STEPS = 60
-LOOKAHEAD = (0.5, 1.0, 2.0)
-EMA_WEIGHT = 0.5
 WIN_REWARD = 1.0
 CRASH_PENALTY = 4.0
 
@@ -86,87 +65,13 @@ def check_crash_penalty(value) -> float:
     return float(value)
 
 
-def action_to_alpha(action) -> float:
-    """``alpha = ALPHA_MIN (ALPHA_MAX / ALPHA_MIN)^((u + 1) / 2)`` for ``u`` clipped to ``[-1, 1]``.
-
-    Accepts a number or a length-1 array; raises ``ValueError`` if it is not one finite number.
-    """
-    u = np.asarray(action, dtype=float).reshape(-1)
-    if u.shape != (1,) or not np.isfinite(u[0]):
-        raise ValueError(f"the action must be one finite number in [-1, 1], got {action!r}")
-    u = min(max(float(u[0]), -1.0), 1.0)
-    return ALPHA_MIN * (ALPHA_MAX / ALPHA_MIN) ** ((u + 1.0) / 2.0)
-
-
-def alpha_to_action(alpha: float) -> float:
-    """Inverse of :func:`action_to_alpha` (``alpha`` clipped to ``[ALPHA_MIN, ALPHA_MAX]``)."""
-    alpha = float(alpha)
-    if not np.isfinite(alpha) or alpha <= 0:
-        raise ValueError(f"alpha must be finite and > 0, got {alpha}")
-    alpha = min(max(alpha, ALPHA_MIN), ALPHA_MAX)
-    return 2.0 * math.log(alpha / ALPHA_MIN) / math.log(ALPHA_MAX / ALPHA_MIN) - 1.0
-
-
-class AlphaObserver:
-    """Builds the ``AlphaSelect-v0`` observation (module docstring) from a stream of states.
-
-    Call :meth:`reset` with the start states, :meth:`update` with the states after every race
-    step (``dt`` s apart), :meth:`observation` whenever a decision is due. The env and
-    :class:`agents.MetaAlphaAgent` both use it, so the policy sees the same thing in both.
-    """
-
-    def __init__(self, track: Track, dt: float = 0.1, ego: str = EGO, opponent: str = OPPONENT):
-        self.track, self.dt, self.ego, self.opponent = track, float(dt), ego, opponent
-        self.reset(None)
-
-    def reset(self, states) -> None:
-        """Start a race from ``states`` (``{car: 6-state}``; ``None`` only clears)."""
-        self._previous = None if states is None else self._pair(states)
-        self._behaviour = np.zeros(4)  # acc, yield, acc_ema, yield_ema
-
-    def _pair(self, states) -> tuple[np.ndarray, np.ndarray]:
-        try:
-            ego = np.asarray(states[self.ego], dtype=float).reshape(-1)
-            opp = np.asarray(states[self.opponent], dtype=float).reshape(-1)
-        except KeyError as exc:
-            raise KeyError(f"states must contain {self.ego!r} and {self.opponent!r}, got {sorted(states)}") from exc
-        if ego.shape != (6,) or opp.shape != (6,) or not (np.isfinite(ego).all() and np.isfinite(opp).all()):
-            raise ValueError("states must be finite 6-states [v, e_psi, s, e_y, X, Y]")
-        return ego, opp
-
-    def update(self, states) -> None:
-        """Take the states one race step after the previous ones; updates the opponent's behaviour."""
-        ego, opp = self._pair(states)
-        if self._previous is None:
-            raise ValueError("AlphaObserver.update before reset")
-        _, opp_before = self._previous
-        acc = (opp[0] - opp_before[0]) / self.dt
-        away = 1.0 if opp[3] >= ego[3] else -1.0
-        lateral = away * (opp[3] - opp_before[3]) / self.dt
-        b = self._behaviour
-        self._behaviour = np.array([acc, lateral, EMA_WEIGHT * acc + (1 - EMA_WEIGHT) * b[2],
-                                    EMA_WEIGHT * lateral + (1 - EMA_WEIGHT) * b[3]])
-        self._previous = (ego, opp)
-
-    def observation(self, alpha: float, time_left: float) -> np.ndarray:
-        """The observation for the latest states, the ego's current ``alpha`` and ``time_left`` in [0, 1]."""
-        if self._previous is None:
-            raise ValueError("AlphaObserver.observation before reset")
-        ego, opp = self._previous
-        H = self.track.half_width
-        kappa = [self.track.kappa_theta_scalar(ego[2] + d)[0] for d in LOOKAHEAD]
-        row = [signed_gap(self.track, ego[2], opp[2]), ego[3] / H, opp[3] / H, ego[0], opp[0] - ego[0],
-               ego[1], opp[1], *kappa, *self._behaviour, alpha_to_action(alpha), time_left]
-        return np.array(row, dtype=np.float32)
-
-
 class AlphaSelectEnv(gymnasium.Env):
     """Pick the ego's alpha every ``k`` steps (see the module docstring for spaces and rewards).
 
     Args:
         track: a built-in track name or a :class:`Track` (default the L track).
         k: race steps per decision (>= 1). steps: race steps per episode (>= 1).
-        population: opponent types, a name of :data:`~gne_racing_env.study.opponents.POPULATIONS`
+        population: opponent types, a name of :data:`agents.opponents.POPULATIONS`
             or a comma-separated list (default ``"mixed"``, all types).
         v_max: top speeds (m/s) of ego and opponent. render_mode: ``None`` or ``"rgb_array"``.
         crash_penalty: the extra terminal penalty of an ego crash or off-track (>= 0).
@@ -176,20 +81,15 @@ class AlphaSelectEnv(gymnasium.Env):
 
     def __init__(self, track: Track | str = "L", k: int = 1, steps: int = RACE_STEPS, population="mixed",
                  v_max=PAPER_MC_V_MAX, render_mode: str | None = None, crash_penalty: float = CRASH_PENALTY):
-        for name, value in (("k", k), ("steps", steps)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.crash_penalty = check_crash_penalty(crash_penalty)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.k, self.steps = int(k), int(steps)
+        self.k, self.steps = positive_int("k", k), positive_int("steps", steps)
         self.population = parse_population(population)
         self.render_mode = render_mode
-        self.race = parallel_env(track=track if isinstance(track, Track) else make_track(track), n_cars=2,
+        self.race = parallel_env(track=make_track(track), n_cars=2,
                                  v_max=v_max, max_steps=self.steps, render_mode=render_mode)
         self.track = self.race.track
-        from agents import GNEMPCAgent
-
         self.ego = GNEMPCAgent(EGO, track=self.track, vehicle_params=self.race.params)
         self.opponent = Opponent(OPPONENT, self.track, self.race.params, game=self.ego.game)
         self.observer = AlphaObserver(self.track, self.race.dt)
@@ -215,7 +115,7 @@ class AlphaSelectEnv(gymnasium.Env):
         _, infos = self.race.reset(options={"initial_states": start})
         states = self.race.states
         self.observer.reset(states)
-        self._initial_gap = self._gap = signed_gap(self.track, states[EGO][2], states[OPPONENT][2])
+        self._initial_gap = self._gap = self.track.signed_gap(states[EGO][2], states[OPPONENT][2])
         self._progress = {car: 0.0 for car in (EGO, OPPONENT)}
         self._t, self._done = 0, False
         info = {"alpha": self.ego.alpha, "gap": self._gap, "opponent": spec.kind, "crash": False, "offtrack": False}

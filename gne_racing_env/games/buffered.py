@@ -1,0 +1,37 @@
+"""CasADi functions evaluated through fixed numpy buffers (``Function.buffer()``).
+
+Converting arguments costs more than evaluating small compiled functions; binding
+preallocated arrays once removes that overhead on the hot paths (the MCP solver's ``F`` and
+Jacobian, the env's simulator step).
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+class BufferedFunction:
+    """``fn`` with its inputs and first output bound to preallocated arrays.
+
+    ``inputs[i]`` holds input ``i`` and ``output`` the output: their structural nonzeros in
+    column-major order (shapes default to flat; a row-major ``(n, 6)`` array is CasADi's
+    column-major ``(6, n)``). ``f(*arrays)`` copies the given leading inputs in, evaluates
+    and returns a copy of the output; inputs not given keep their last values (a parameter
+    set once for many calls). Not thread-safe: one instance owns its buffers.
+    """
+
+    def __init__(self, fn: ca.Function, in_shapes=None, out_shape=None):
+        self.fn = fn
+        in_shapes = in_shapes or [(fn.nnz_in(i),) for i in range(fn.n_in())]
+        self.inputs = [np.zeros(shape) for shape in in_shapes]
+        self.output = np.zeros(out_shape or (fn.nnz_out(0),))
+        self._buffer, self._evaluate = fn.buffer()
+        for i, array in enumerate(self.inputs):
+            self._buffer.set_arg(i, memoryview(array))
+        self._buffer.set_res(0, memoryview(self.output))
+
+    def __call__(self, *arrays) -> np.ndarray:
+        for bound, array in zip(self.inputs, arrays):
+            bound[...] = array
+        self._evaluate()
+        return self.output.copy()
