@@ -1,4 +1,5 @@
-"""Racing agents: the GNE-MPC agent and its baselines (normalized, opponent-blind MPC, IBR).
+"""Racing agents: the GNE-MPC agent, its baselines (normalized, opponent-blind MPC, IBR), the
+alpha meta-policy agent and the learned driver (:class:`RLDriverAgent`).
 
 Every agent maps the cars' 6-states ``{car: [v, e_psi, s, e_y, X, Y]}`` to its own input
 ``[a, delta]`` with ``act(states)``, and exposes ``stats`` and ``last_plan``.
@@ -7,6 +8,7 @@ from .base import CLOSED_LOOP_D_SAFE, CLOSED_LOOP_LANE_MARGIN, MPCAgent, Plan, S
 from .baselines import BestResponseMPC, BlindMPCAgent, IBRAgent, NormalizedAgent
 from .gne_mpc import GNEMPCAgent
 from .meta_alpha import MetaAlphaAgent
+from .rl_driver import RLDriverAgent
 
 __all__ = ["BestResponseMPC", "BlindMPCAgent", "CLOSED_LOOP_D_SAFE", "CLOSED_LOOP_LANE_MARGIN", "GNEMPCAgent",
-           "IBRAgent", "MetaAlphaAgent", "MPCAgent", "NormalizedAgent", "Plan", "SolveStats", "closed_loop_game"]
+           "IBRAgent", "MetaAlphaAgent", "MPCAgent", "NormalizedAgent", "Plan", "RLDriverAgent", "SolveStats", "closed_loop_game"]

@@ -16,8 +16,10 @@ def frenet_state(track_name, v, s, e_y=0.0, e_psi=0.0):
 
 
 @pytest.mark.parametrize("track", TRACK_NAMES)
-def test_pettingzoo_parallel_api(track):
-    parallel_api_test(parallel_env(track=track), num_cycles=300)
+@pytest.mark.filterwarnings("ignore:reset options \\['options'\\]:UserWarning")  # the test passes {"options": 1}
+@pytest.mark.parametrize("end_together", [False, True])
+def test_pettingzoo_parallel_api(track, end_together):
+    parallel_api_test(parallel_env(track=track, end_together=end_together), num_cycles=300)
 
 
 def test_pettingzoo_seed_test_and_scenario_seeding():
@@ -29,6 +31,7 @@ def test_pettingzoo_seed_test_and_scenario_seeding():
 
 
 @pytest.mark.filterwarnings("ignore:Agent's m.* observation space value is:UserWarning")  # unbounded on purpose
+@pytest.mark.filterwarnings("ignore:reset options \\['options'\\]:UserWarning")  # the test passes {"options": 1}
 def test_aec_wrapper_api():
     api_test(aec_env(track="L"), num_cycles=50)
 
@@ -153,6 +156,39 @@ def test_off_track_terminates_only_that_car_and_others_race_on():
     assert rewards["car_1"] == pytest.approx(0.2)  # opponent stopped: reward = own progress
 
 
+def test_end_together_ends_every_car_at_the_first_crash():
+    states = {"car_0": frenet_state("straight", 2.0, 1.0, 0.3), "car_1": frenet_state("straight", 2.0, 1.0, -0.3)}
+    runs = {}
+    for together in (False, True):
+        env = parallel_env(track="straight", end_together=together)
+        env.reset(options={"initial_states": states})
+        steps = 0
+        while "car_0" in env.agents:  # car_0 steers off the left edge; car_1 drives straight
+            _, _, terms, truncs, infos = env.step({a: [0.0, 0.436 if a == "car_0" else 0.0] for a in env.agents})
+            steps += 1
+        runs[together] = (steps, terms, truncs, infos, list(env.agents))
+    steps, terms, truncs, infos, agents = runs[True]
+    assert steps == runs[False][0] and runs[False][4] == ["car_1"] and "ended_by" not in runs[False][3]["car_1"]
+    assert terms == {"car_0": True, "car_1": False} and truncs == {"car_0": False, "car_1": True}
+    assert infos["car_0"]["off_track"] and not infos["car_1"]["off_track"]
+    assert infos["car_0"]["ended_by"] == infos["car_1"]["ended_by"] == ("car_0",) and agents == []
+    env = parallel_env(track="L", end_together=True, max_steps=2)
+    env.reset()
+    _, _, _, truncs, infos = env.step({a: [0.0, 0.0] for a in env.agents})
+    assert infos["car_0"]["ended_by"] == () and env.agents == ["car_0", "car_1"] and truncs == {"car_0": False,
+                                                                                               "car_1": False}
+
+
+def test_unknown_reset_options_warn_and_paper_mc_needs_the_paper_speeds():
+    env = parallel_env(track="L", v_max=PAPER_MC_V_MAX)
+    with pytest.warns(UserWarning, match=r"reset options \['scenaro'\] are not used"):
+        _, infos = env.reset(seed=0, options={"scenaro": "paper_mc"})
+    np.testing.assert_array_equal(infos["car_0"]["state"], env.reset(options={"scenario": "grid"})[1]["car_0"]["state"])
+    with pytest.raises(ValueError, match=r"top speeds \(3.0, 2.85\) m/s, this env's are \(3.0, 3.0\): create it "
+                                         r"with v_max=PAPER_MC_V_MAX"):
+        parallel_env(track="L").reset(options={"scenario": "paper_mc"})
+
+
 def test_truncation_and_finish():
     env = parallel_env(track="L", max_steps=3)
     env.reset()
@@ -264,7 +300,8 @@ def test_bad_reset_options_raise_and_contact_start_is_opt_in():
     touching = {"car_0": ok, "car_1": frenet_state("straight", 1.0, 5.2)}
     with pytest.raises(ValueError, match="allow_contact"):
         env.reset(options={"initial_states": touching})
-    _, infos = env.reset(options={"initial_states": touching, "allow_contact": True, "unknown_key": 1})
+    with pytest.warns(UserWarning, match="unknown_key"):
+        _, infos = env.reset(options={"initial_states": touching, "allow_contact": True, "unknown_key": 1})
     assert infos["car_0"]["contact_with"] == ("car_1",)
     _, _, terms, _, _ = env.step({"car_0": [0.0, 0.0], "car_1": [0.0, 0.0]})
     assert terms == {"car_0": True, "car_1": True}

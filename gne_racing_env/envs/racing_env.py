@@ -32,17 +32,24 @@ track (its box touches a boundary or its centre lies outside), and on open track
 reached the end (``s >= length``, ``info["finished"]``). Crashed cars stay on the track as
 stopped obstacles; finished cars leave it. **Truncation**: all live cars after ``max_steps``.
 
+**Ending together** (``end_together=True``; default ``False``): the episode of every car ends
+at the first step at which any car is done. The cars that are done are *terminated* (as
+above), the others are *truncated* at that step, and every car's ``info["ended_by"]`` names
+the cars whose termination ended it (``()`` on other steps). ``env.agents`` then holds all
+cars or none, as SuperSuit's ``pettingzoo_env_to_vec_env_v1`` (the PettingZoo -> SB3 route)
+requires; without it a crashed car leaves ``env.agents`` and the others race on.
+
 **Infos** per agent: ``state`` (6-state ``[v, e_psi, s, e_y, X, Y]``, ``s`` unwrapped),
 ``progress`` (m since reset), ``rank`` (1 = furthest ahead in unwrapped ``s``), ``contact``,
 ``contact_with`` (agent names), ``off_track``, ``finished``, ``lap`` (whole laps since reset,
 0 on open tracks). ``env.states`` gives every car's state (agents solving games need them).
 
-**Reset** ``options`` (unknown keys ignored):
+**Reset** ``options`` (other keys are ignored with a ``UserWarning``):
     ``initial_states``: ``{agent: [v, e_psi, s, e_y]`` or a full 6-state``}`` for every car;
         ``X, Y`` of a 6-state must match the Frenet pose within 1 mm.
     ``scenario``: ``"grid"`` (default: deterministic staggered grid), ``"paper_mc"`` (the
-        paper's random Monte Carlo start, two cars; create the env with
-        ``v_max=PAPER_MC_V_MAX``) or ``"reliability"`` (the solver study's random start).
+        paper's random Monte Carlo start, two cars; the env must be created with the paper's
+        top speeds ``v_max=PAPER_MC_V_MAX``, else ``ValueError``) or ``"reliability"`` (the solver study's random start).
     ``allow_contact``: accept a start with cars in contact (default ``False``: ``ValueError``);
         ``info["contact"]`` reports it and the cars terminate at their first step if they
         still touch. Starts off the track, non-finite or with ``v`` outside ``[0, v_max]``
@@ -52,6 +59,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import warnings
+
 import gymnasium
 import numpy as np
 from gymnasium.spaces import Box
@@ -59,15 +68,39 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from ..racing.scenarios import SCENARIOS, TWO_CAR_SCENARIOS
+from ..racing.scenarios import PAPER_MC_V_MAX, SCENARIOS, TWO_CAR_SCENARIOS
 from ..racing.track import Track, make_track
 from ..racing.vehicle import Vehicle, VehicleParams
 from .contact import ContactModel, bump
-from .rendering import CAR_COLORS, Renderer
+from .palette import car_color
+from .rendering import Renderer
 
-__all__ = ["RacingEnv", "parallel_env", "env"]
+__all__ = ["RacingEnv", "parallel_env", "env", "observe", "RESET_OPTIONS"]
 
 _XY_TOL = 1e-3  # m, consistency of a given 6-state's X, Y with its Frenet pose
+#: The keys ``reset(options=...)`` understands (see the module docstring).
+RESET_OPTIONS = ("initial_states", "scenario", "allow_contact")
+
+
+def observe(track: Track, xs: list, i: int, others, lookahead) -> np.ndarray:
+    """Car ``i``'s observation (float32, layout in the module docstring).
+
+    ``xs``: every car's 6-state ``[v, e_psi, s, e_y, X, Y]`` as nested lists (``s``
+    unwrapped); ``others``: the indices of the other cars in observation order;
+    ``lookahead``: the curvature look-ahead distances (m). The env and
+    :class:`agents.RLDriverAgent` (which rebuilds the observation from the states) share it.
+    """
+    L, closed, pi = track.length, track.closed, np.pi
+    kappa_at = track.kappa_theta_scalar
+    v, e_psi, s, e_y = xs[i][0], xs[i][1], xs[i][2], xs[i][3]
+    row = [v, (e_psi + pi) % (2 * pi) - pi, e_y, s % L if closed else s]
+    for j in others:
+        other = xs[j]
+        ds = other[2] - s
+        row += [(ds + L / 2) % L - L / 2 if closed else ds, other[3] - e_y, other[0] - v,
+                (other[1] - e_psi + pi) % (2 * pi) - pi]
+    row += [kappa_at(s + d)[0] for d in lookahead]
+    return np.array(row, dtype=np.float32)
 
 
 class RacingEnv(ParallelEnv):
@@ -83,6 +116,7 @@ class RacingEnv(ParallelEnv):
         v_max: optional top speed(s) (m/s), a number or one per car, replacing the params'.
         lookahead: distances (m) ahead at which the observation gives the curvature.
         bump: resolve car-car contact by a bump instead of terminating the cars.
+        end_together: end every car's episode when any car is done (module docstring).
         render_width: frame width (px).
     """
 
@@ -91,7 +125,8 @@ class RacingEnv(ParallelEnv):
 
     def __init__(self, track="L", n_cars: int = 2, render_mode: str | None = None, dt: float = 0.1,
                  substeps: int = 10, max_steps: int = 300, vehicle_params=None, v_max=None,
-                 lookahead=(0.5, 1.0, 2.0), bump: bool = False, render_width: int = 800):
+                 lookahead=(0.5, 1.0, 2.0), bump: bool = False, end_together: bool = False,
+                 render_width: int = 800):
         self.track = track if isinstance(track, Track) else make_track(track)
         if int(n_cars) != n_cars or n_cars < 1:
             raise ValueError(f"n_cars must be a positive integer, got {n_cars}")
@@ -103,6 +138,7 @@ class RacingEnv(ParallelEnv):
             raise ValueError(f"max_steps must be a positive integer, got {max_steps}")
         self.max_steps = int(max_steps)
         self.bump = bool(bump)
+        self.end_together = bool(end_together)
         self.params = self._resolve_params(vehicle_params, v_max, n)
         self.lookahead = np.asarray(lookahead, dtype=float).reshape(-1)
         if not np.all(np.isfinite(self.lookahead)):
@@ -179,6 +215,10 @@ class RacingEnv(ParallelEnv):
         options = options or {}
         if not isinstance(options, dict):
             raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        unknown = sorted(map(str, options.keys() - set(RESET_OPTIONS)))
+        if unknown:
+            warnings.warn(f"reset options {unknown} are not used (known: {', '.join(RESET_OPTIONS)})",
+                          UserWarning, stacklevel=2)
         if "initial_states" in options:
             given = options["initial_states"]
             if not isinstance(given, dict):
@@ -195,6 +235,10 @@ class RacingEnv(ParallelEnv):
                 raise ValueError(f"unknown scenario {name!r}; available: {', '.join(SCENARIOS)}")
             if name in TWO_CAR_SCENARIOS and self.n_cars != 2:
                 raise ValueError(f"scenario {name!r} is defined for 2 cars, the env has {self.n_cars}")
+            if name == "paper_mc" and tuple(self._v_max) != PAPER_MC_V_MAX:
+                raise ValueError(f"scenario 'paper_mc' races at the paper's top speeds {PAPER_MC_V_MAX} m/s, this env's "
+                                 f"are {tuple(self._v_max.tolist())}: create it with v_max=PAPER_MC_V_MAX "
+                                 "(from gne_racing_env.racing)")
             states = SCENARIOS[name](self.track, self.np_random, self.n_cars)
         x = np.array([states[a] for a in self.possible_agents], dtype=float)
         self._check_start(x, bool(options.get("allow_contact", False)))
@@ -299,10 +343,16 @@ class RacingEnv(ParallelEnv):
         with_whom = self._contact_lists(contacts)
 
         agents = self.agents
+        if self.end_together:
+            ended_by = tuple(a for a, i in zip(agents, live) if done[i])
+            truncate = truncate or bool(ended_by)
         observations = self._observations(live)
         terminations = {a: bool(done[i]) for a, i in zip(agents, live)}
         truncations = {a: truncate and not done[i] for a, i in zip(agents, live)}
         infos = {a: self._info(i, with_whom[i], off_track[i]) for a, i in zip(agents, live)}
+        if self.end_together:
+            for info in infos.values():
+                info["ended_by"] = ended_by
         for i in live:  # cars that are done stop; finished ones leave the track
             if done[i]:
                 self._live[i] = False
@@ -360,20 +410,8 @@ class RacingEnv(ParallelEnv):
 
     def _observations(self, live=None) -> dict:
         xs = self._x.tolist()
-        L, closed, pi = self.track.length, self.track.closed, np.pi
-        kappa_at = self.track.kappa_theta_scalar
-        out = {}
-        for i in (range(self.n_cars) if live is None else live):
-            v, e_psi, s, e_y = xs[i][0], xs[i][1], xs[i][2], xs[i][3]
-            row = [v, (e_psi + pi) % (2 * pi) - pi, e_y, s % L if closed else s]
-            for j in self._others_list[i]:
-                other = xs[j]
-                ds = other[2] - s
-                row += [(ds + L / 2) % L - L / 2 if closed else ds, other[3] - e_y, other[0] - v,
-                        (other[1] - e_psi + pi) % (2 * pi) - pi]
-            row += [kappa_at(s + d)[0] for d in self._lookahead_list]
-            out[self.possible_agents[i]] = np.array(row, dtype=np.float32)
-        return out
+        return {self.possible_agents[i]: observe(self.track, xs, i, self._others_list[i], self._lookahead_list)
+                for i in (range(self.n_cars) if live is None else live)}
 
     def _info(self, i: int, contact_with: tuple, off_track: bool) -> dict:
         s = self._x[:, 2].tolist()
@@ -425,7 +463,7 @@ class RacingEnv(ParallelEnv):
         frame = self._renderer.frame([poses[i] for i in visible],
                                      [(self.params[i].length, self.params[i].width) for i in visible],
                                      plans={visible.index(i): xy for i, xy in self._plans.items() if i in visible},
-                                     colors=[CAR_COLORS[i % len(CAR_COLORS)] for i in visible])
+                                     colors=[car_color(i) for i in visible])
         self._plans = {}
         if self.render_mode == "human":
             self._renderer.show(frame)
