@@ -118,3 +118,20 @@ def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=6)
     assert agent.model.observation_space.shape == (16,)
     assert agent.k == summary["k"] == DECISION_STEPS  # read from the summary beside the model
+
+
+def test_train_alpha_refuses_an_out_with_a_model_and_rounds_steps_to_whole_updates(tmp_path, capsys):
+    from train.train_alpha import MODEL_NAME, main
+
+    shipped = tmp_path / "models"
+    shipped.mkdir()
+    (shipped / MODEL_NAME).write_bytes(b"shipped")
+    assert main(["--steps", "64", "--out", str(shipped)]) == 2
+    err = capsys.readouterr().err
+    assert f"train_alpha: error: --out {shipped} already holds {MODEL_NAME}" in err
+    assert "--steps 64 rounded up to 1024 (whole PPO updates of 1024 decisions)" in err
+    assert (shipped / MODEL_NAME).read_bytes() == b"shipped" and sorted(p.name for p in shipped.iterdir()) == [MODEL_NAME]
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["--steps", "8", "--n-envs", "1", "--n-steps", "8", "--out", str(blocker)]) == 2
+    assert capsys.readouterr().err == f"train_alpha: error: --out {blocker} is a file, not a directory\n"

@@ -3,11 +3,13 @@
 Runs ``--n-envs`` copies of the env in subprocesses (one per core), logs SB3's progress
 table to ``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar,
 saves checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
-``--minutes`` stops the run cleanly (and saves) after a wall-clock budget.
+``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
+rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` defaults to a new
+``train/runs/alpha-<time>`` and never overwrites a model (the shipped one is in ``train/models``).
 
-Example (the shipped model, see ``train/models/README.md``)::
+Example (how the shipped model was made, see ``train/models/README.md``)::
 
-    python train/train_alpha.py --steps 200000 --minutes 90 --seed 0 --out train/models
+    python train/train_alpha.py --steps 200000 --minutes 90 --seed 0
 """
 from __future__ import annotations
 
@@ -20,10 +22,10 @@ import time
 from pathlib import Path
 
 import gymnasium
-from tqdm import tqdm
 
 from gne_racing_env.envs.alpha_select import (ALPHA_MAX, ALPHA_MIN, CRASH_PENALTY, RACE_STEPS, alpha_to_action,
                                               check_crash_penalty)
+from train.common import build_callbacks, check_out, default_out, whole_updates
 
 MODEL_NAME = "alpha_ppo.zip"
 #: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
@@ -99,33 +101,13 @@ def set_initial_alpha(model, alpha: float) -> None:
         head.bias.fill_(alpha_to_action(check_initial_alpha(alpha)))
 
 
-def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None):
-    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
-
-    class Progress(BaseCallback):
-        """A tqdm bar over env steps; stops training past the wall-clock budget."""
-
-        def _on_training_start(self):
-            self.bar = tqdm(total=total, desc="PPO", unit="step", mininterval=5)
-            self.start = time.monotonic()
-
-        def _on_step(self):
-            self.bar.update(self.training_env.num_envs)
-            return minutes is None or time.monotonic() - self.start < 60 * minutes
-
-        def _on_training_end(self):
-            self.bar.close()
-
-    every = max(1, 10_000 // n_envs)
-    return [Progress(), CheckpointCallback(every, str(out / "checkpoints"), name_prefix="alpha_ppo")]
-
-
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float = CRASH_PENALTY):
     """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
 
-    ``initial_alpha``: the untrained policy's alpha (:func:`set_initial_alpha`);
+    ``steps`` is rounded up to whole PPO updates (``n_steps x n_envs``); ``out`` is checked
+    first (:func:`train.common.check_out`: a model there is never overwritten). ``initial_alpha``: the untrained policy's alpha (:func:`set_initial_alpha`);
     ``crash_penalty``: the env's crash penalty (``AlphaSelect-v0``'s reward)."""
     import torch
     from stable_baselines3 import PPO
@@ -139,24 +121,25 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     parse_population(population)  # fail early on a bad name
     check_initial_alpha(initial_alpha)  # and on a bad alpha or penalty, before any subprocess starts
     check_crash_penalty(crash_penalty)
+    hyper = ppo_kwargs(n_envs, n_steps)
+    total = whole_updates(steps, hyper["n_steps"] * n_envs)
+    out = check_out(out, MODEL_NAME)
     torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
-    out.mkdir(parents=True, exist_ok=True)
     thunks = [make_env(i, seed, population, k, race_steps, crash_penalty) for i in range(n_envs)]
     venv = SubprocVecEnv(thunks) if subprocess and n_envs > 1 else DummyVecEnv(thunks)
     venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
-    hyper = ppo_kwargs(n_envs, n_steps)
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
     set_initial_alpha(model, initial_alpha)
     model.set_logger(configure(str(out), ["csv"]))
     start = time.monotonic()
-    callbacks = build_callbacks(steps, out, n_envs, minutes) if progress else None
+    callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
     try:
-        model.learn(total_timesteps=steps, callback=callbacks)
+        model.learn(total_timesteps=total, callback=callbacks)
     finally:
         venv.close()
     seconds = time.monotonic() - start
     model.save(out / MODEL_NAME)
-    summary = {"steps_requested": steps, "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
+    summary = {"steps_requested": steps, "steps_planned": total, "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
                "steps_per_second": round(model.num_timesteps / max(seconds, 1e-9), 2), "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
                "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
@@ -167,33 +150,41 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=100_000, help="total env steps (decisions)")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--steps", type=int, default=100_000,
+                        help="total env steps (decisions), rounded up to whole PPO updates")
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the envs (env i gets seed + i)")
     parser.add_argument("--population", default="mixed", help="opponent population: mixed, gne, fixed or a "
                                                               "comma-separated list of types")
-    parser.add_argument("--n-envs", type=int, default=2, help="parallel envs, one subprocess each (default 2)")
+    parser.add_argument("--n-envs", type=int, default=2, help="parallel envs, one subprocess each")
     parser.add_argument("--k", type=int, default=DECISION_STEPS,
-                        help=f"race steps per alpha decision (default {DECISION_STEPS}: alpha held 0.5 s)")
+                        help="race steps per alpha decision (alpha held k x 0.1 s)")
     parser.add_argument("--race-steps", type=int, default=RACE_STEPS,
-                        help=f"race steps of 0.1 s per episode (default {RACE_STEPS})")
+                        help="race steps of 0.1 s per episode")
     parser.add_argument("--initial-alpha", type=float, default=INITIAL_ALPHA,
-                        help=f"alpha of the untrained policy (default {INITIAL_ALPHA}, the best fixed alpha)")
+                        help="alpha of the untrained policy (0.05: the best fixed alpha)")
     parser.add_argument("--crash-penalty", type=float, default=CRASH_PENALTY,
-                        help=f"extra terminal penalty of a crash (default {CRASH_PENALTY})")
-    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (default 1024 / n-envs, at least 32)")
-    parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time")
-    parser.add_argument("--out", type=Path, default=Path("train/models"), help="output directory")
+                        help="extra terminal penalty of a crash")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (None: 1024 / n-envs, at least 32)")
+    parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time in minutes (None: no limit)")
+    parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/alpha-<time>)")
     args = parser.parse_args(argv)
+    out = args.out if args.out is not None else default_out("alpha")
     try:
-        _, summary = train(args.steps, args.seed, args.out, args.population, args.n_envs, args.k, args.race_steps,
+        if args.steps >= 1 and args.n_envs >= 1:
+            per_update = ppo_kwargs(args.n_envs, args.n_steps)["n_steps"] * args.n_envs
+            if whole_updates(args.steps, per_update) != args.steps:
+                print(f"train_alpha: --steps {args.steps} rounded up to {whole_updates(args.steps, per_update)} "
+                      f"(whole PPO updates of {per_update} decisions)", file=sys.stderr)
+        _, summary = train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
                            args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
                            crash_penalty=args.crash_penalty)
     except ValueError as exc:
         print(f"train_alpha: error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))
-    print(f"saved {args.out / MODEL_NAME}")
+    print(f"saved {out / MODEL_NAME}")
     return 0
 
 

@@ -154,14 +154,14 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--steps", type=int, default=1_000_000,
                         help="car-steps to train (rounded up to whole PPO updates)")
-    parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time")
+    parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time in minutes (None: no limit)")
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and the races")
     parser.add_argument("--copies", type=int, default=2, help="races side by side (2 cars each)")
     parser.add_argument("--race-steps", type=int, default=RACE_STEPS, help="steps of 0.1 s per race")
     parser.add_argument("--crash-penalty", type=float, default=CRASH_PENALTY, help="penalty of a contact or off-track")
     parser.add_argument("--progress-weight", type=float, default=PROGRESS_WEIGHT, help="weight of own progress")
     parser.add_argument("--n-steps", type=int, default=512, help="PPO rollout length per vector slot")
-    parser.add_argument("--out", type=Path, default=None, help="run directory (default: a new train/runs/driver-<time>)")
+    parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/driver-<time>)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else default_out("driver")
     per_update = args.n_steps * 2 * args.copies
