@@ -9,7 +9,8 @@ matplotlib.use("Agg")
 
 from gne_racing_env import parallel_env  # noqa: E402
 from gne_racing_env.envs import save_episode  # noqa: E402
-from gne_racing_env.envs.rendering import BACKGROUND, CAR_COLORS, SURFACE, Renderer  # noqa: E402
+from gne_racing_env.envs.palette import CAR_COLORS  # noqa: E402
+from gne_racing_env.envs.rendering import BACKGROUND, SURFACE, Renderer  # noqa: E402
 from gne_racing_env.racing import make_track  # noqa: E402
 
 
@@ -113,3 +114,58 @@ def test_render_without_mode_and_bad_plans(race):
         race.set_plan("car_0", np.zeros((3, 3)))
     with pytest.raises(ValueError, match="finite"):
         race.set_plan("car_0", np.full((3, 2), np.nan))
+
+
+def _box_rows(frame, color, cols=slice(0, 40)):
+    """Rows of the frame whose left columns hold ``color`` (the caption box's height)."""
+    return int(np.all(frame[:, cols] == color, axis=-1).any(axis=1).sum())
+
+
+def test_labels_ego_ring_and_caption(race):
+    from gne_racing_env.envs.rendering import HIGHLIGHT, TEXT, TEXT_BOX
+
+    plain = race.render()
+    race.set_label("car_0", "car_0 EGO: GNE-MPC, alpha 0.05", ego=True)
+    race.set_label("car_1", "car_1: blind MPC")
+    labelled = race.render()
+    r = race._renderer
+    x0, x1 = race.states["car_0"], race.states["car_1"]
+    assert pixel(labelled, r, x0[4:6]) == CAR_COLORS[0] and pixel(labelled, r, x1[4:6]) == CAR_COLORS[1]
+    # the ring, 6 cm outside car_0's box: white pixels ahead of its nose, none ahead of car_1's
+    psi = race._psi(race._x)
+    for i, x, ringed in ((0, x0, True), (1, x1, False)):
+        ray = [x[4:6] + d * np.array([np.cos(psi[i]), np.sin(psi[i])]) for d in np.linspace(0.19, 0.3, 23)]
+        assert any(pixel(labelled, r, p) == HIGHLIGHT for p in ray) is ringed
+    for color in (CAR_COLORS[0], CAR_COLORS[1]):  # each label box has its car's colour as its border
+        assert np.all(labelled == color, axis=-1).sum() > np.all(plain == color, axis=-1).sum() + 100
+    assert _box_rows(labelled, TEXT_BOX) == _box_rows(plain, TEXT_BOX) > 0  # the time line alone
+    race.set_caption("gap s_ego - s_opp = -1.00 m", "ego loses")
+    captioned = race.render()
+    assert _box_rows(captioned, TEXT_BOX) > 2 * _box_rows(plain, TEXT_BOX)
+    assert np.all(captioned[:60, :200] == TEXT, axis=-1).sum() > np.all(plain[:60, :200] == TEXT, axis=-1).sum()
+    race.set_label("car_0", None, ego=False)
+    race.set_label("car_1", None)
+    race.reset()  # the caption goes with the race
+    np.testing.assert_array_equal(race.render(), plain)
+    with pytest.raises(KeyError, match="unknown agent"):
+        race.set_label("car_7", "x")
+
+
+def test_recorded_race_labels_cars_and_ends_with_the_outcome():
+    from agents import BlindMPCAgent
+    from gne_racing_env.envs.rendering import TEXT_BOX
+    from gne_racing_env.study.race import describe, make_race_env, outcome_text, run_race
+    from gne_racing_env.racing.scenarios import sample_paper_mc
+
+    env = make_race_env("L", render_mode="rgb_array", steps=3)
+    agents = {a: BlindMPCAgent(a, track=env.track, vehicle_params=env.params) for a in env.possible_agents}
+    result = run_race(env, agents, sample_paper_mc(env.track, np.random.default_rng(0)), steps=3, record=True)
+    assert len(result.frames) == result.steps + 1 == 4
+    heights = [_box_rows(f, TEXT_BOX) for f in result.frames]
+    assert heights[0] == heights[1] == heights[2] < heights[3]  # time + gap, then + the outcome line
+    assert describe("car_0", agents["car_0"]) == "car_0 EGO: blind MPC"
+    assert outcome_text(False, True, False) == "ego loses (crash)"
+    assert outcome_text(True, False, False, True) == "ego WINS (opponent off track)"
+    from agents import GNEMPCAgent
+
+    assert describe("car_1", GNEMPCAgent("car_1", alpha=0.2, game=agents["car_0"].game)) == "car_1: GNE-MPC, alpha 0.2"

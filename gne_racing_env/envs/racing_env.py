@@ -178,6 +178,9 @@ class RacingEnv(ParallelEnv):
         self._finished = np.zeros(n, dtype=bool)
         self._steps = 0
         self._plans: dict[int, np.ndarray] = {}
+        self._labels: dict[int, str] = {}
+        self._ego: int | None = None
+        self._caption: tuple[str, ...] = ()
         self._renderer: Renderer | None = None
         self._render_width = render_width
 
@@ -249,6 +252,7 @@ class RacingEnv(ParallelEnv):
         self._finished[:] = False
         self._steps = 0
         self._plans = {}
+        self._caption = ()
         self.agents = list(self.possible_agents)
         contacts, off_track = self._detect(range(self.n_cars))
         with_whom = self._contact_lists(contacts)
@@ -450,8 +454,29 @@ class RacingEnv(ParallelEnv):
             raise ValueError(f"plan must be a finite (N, 2) array of X, Y, got shape {xy.shape}")
         self._plans[self._index[agent]] = xy
 
+    def set_label(self, agent: str, text: str | None, ego: bool | None = None) -> None:
+        """Label ``agent``'s car in the frames (kept until changed; ``None`` clears); ``ego=True``
+        rings that car in white (one ego: it replaces the previous one), ``False`` unmarks it."""
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        i = self._index[agent]
+        if text is None:
+            self._labels.pop(i, None)
+        else:
+            self._labels[i] = str(text)
+        if ego:
+            self._ego = i
+        elif ego is False and self._ego == i:
+            self._ego = None
+
+    def set_caption(self, *lines: str) -> None:
+        """Text lines drawn under the race time in the top-left corner (until changed or reset)."""
+        self._caption = tuple(str(line) for line in lines)
+
     def render(self):
-        """``rgb_array``: the frame ``(h, w, 3)`` uint8; ``human``: draw it in a window. Plans are used once."""
+        """``rgb_array``: the frame ``(h, w, 3)`` uint8; ``human``: draw it in a window. Plans are
+        used once; labels (:meth:`set_label`) and the caption (:meth:`set_caption`, under the
+        race time ``t``) stay."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
@@ -463,7 +488,10 @@ class RacingEnv(ParallelEnv):
         frame = self._renderer.frame([poses[i] for i in visible],
                                      [(self.params[i].length, self.params[i].width) for i in visible],
                                      plans={visible.index(i): xy for i, xy in self._plans.items() if i in visible},
-                                     colors=[car_color(i) for i in visible])
+                                     colors=[car_color(i) for i in visible],
+                                     labels=[self._labels.get(i) for i in visible],
+                                     highlight=[visible.index(i) for i in (self._ego,) if i in visible],
+                                     caption=(f"t = {self._steps * self.dt:.1f} s", *self._caption))
         self._plans = {}
         if self.render_mode == "human":
             self._renderer.show(frame)

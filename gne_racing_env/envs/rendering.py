@@ -3,7 +3,11 @@
 Frames are drawn with Pillow's ``ImageDraw`` (no anti-aliasing; about 1.3 ms a frame on the
 L track at 800 px, where redrawing a matplotlib Agg canvas takes about 35 ms): the track surface, its boundaries and dashed centre
 line are drawn once into a background image; each frame adds the cars as oriented boxes
-(a darker nose marks the front) and optional predicted trajectories as polylines.
+(a darker nose marks the front), optional predicted trajectories as polylines, a label per
+car (a dark box with the car's colour as its border, joined to the car by a line), a white
+ring around highlighted cars (the ego) and caption lines in the top-left corner. Text is
+drawn without anti-aliasing, so frames keep a small exact palette (GIFs store them
+losslessly). Car colours come from :mod:`.palette`, shared with every figure.
 World coordinates are metres, +Y up on screen.
 """
 from __future__ import annotations
@@ -11,18 +15,20 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import Image, ImageDraw, ImageFont
 
 from ..racing.track import Track
+from .palette import CAR_COLORS
 
-__all__ = ["Renderer", "save_episode", "CAR_COLORS"]
+__all__ = ["Renderer", "save_episode"]
 
 BACKGROUND = (34, 110, 50)
 SURFACE = (90, 90, 96)
 BOUNDARY = (245, 245, 245)
 CENTERLINE = (200, 190, 80)
-#: Car colours by index (cycled): red, blue, orange, violet, cyan, yellow.
-CAR_COLORS = ((220, 40, 40), (40, 100, 230), (245, 150, 20), (150, 60, 200), (20, 200, 200), (240, 220, 30))
+TEXT = (255, 255, 255)
+TEXT_BOX = (20, 20, 24)
+HIGHLIGHT = (255, 255, 255)
 
 
 class Renderer:
@@ -50,10 +56,16 @@ class Renderer:
         self._origin = (lo + hi) / 2 - np.array([width, height]) / (2 * self.scale)
         self._window = None
         self.background = self._draw_background(left, right)
+        self.font_px = max(10, width // 55)
+        self.font = ImageFont.load_default(size=self.font_px)
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.font = ImageFont.load_default(size=self.font_px)
 
     def __getstate__(self):
-        """Pickle without the matplotlib window."""
-        return {**self.__dict__, "_window": None}
+        """Pickle without the matplotlib window and the font (rebuilt on unpickling)."""
+        return {**self.__dict__, "_window": None, "font": None}
 
     def to_pixels(self, xy) -> np.ndarray:
         """World points ``(..., 2)`` (m) -> pixel coordinates ``(..., 2)`` (column, row)."""
@@ -86,7 +98,7 @@ class Renderer:
         local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
         return np.array([x, y]) + local @ np.array([[c, s], [-s, c]])
 
-    def frame(self, poses, sizes, plans=None, colors=CAR_COLORS) -> np.ndarray:
+    def frame(self, poses, sizes, plans=None, colors=CAR_COLORS, labels=None, highlight=(), caption=()) -> np.ndarray:
         """An RGB frame ``(height, width, 3)`` uint8.
 
         Args:
@@ -94,9 +106,13 @@ class Renderer:
             sizes: ``[(length, width), ...]`` per car (m).
             plans: optional ``{car index: (N, 2) xy array}`` drawn as polylines with dots.
             colors: RGB per car index (cycled).
+            labels: optional text per car index (``None``: no label).
+            highlight: car indices ringed in white (the ego).
+            caption: lines of text for the top-left corner.
         """
         img = self.background.copy()
         draw = ImageDraw.Draw(img)
+        draw.fontmode = "1"  # no anti-aliasing: a small exact palette
         for i, xy in (plans or {}).items():
             color = colors[i % len(colors)]
             pts = [tuple(p) for p in self.to_pixels(xy)]
@@ -111,7 +127,55 @@ class Renderer:
             nose = self.box_corners(x + 0.375 * length * np.cos(psi), y + 0.375 * length * np.sin(psi), psi,
                                     0.25 * length, width)
             draw.polygon([tuple(p) for p in self.to_pixels(nose)], fill=tuple(int(0.5 * c) for c in color))
+            if i in highlight:
+                ring = self.box_corners(x, y, psi, length + 0.12, width + 0.12)
+                draw.polygon([tuple(p) for p in self.to_pixels(ring)], outline=HIGHLIGHT, width=2)
+        self._draw_labels(draw, poses, colors, labels or [])
+        if caption:
+            self._text_box(draw, (6, 6), "\n".join(caption), TEXT_BOX)
         return np.asarray(img)
+
+    _PAD = 4  # px between a text box's border and its text
+
+    def _measure(self, draw, xy, text, anchor_right=False, anchor_bottom=False):
+        """The pixel box ``(x0, y0, x1, y1)`` of :meth:`_text_box`, kept inside the image."""
+        left, top, right, bottom = draw.multiline_textbbox((0, 0), text, font=self.font, spacing=3)
+        w, h = right - left + 2 * self._PAD, bottom - top + 2 * self._PAD
+        x0 = xy[0] - w if anchor_right else xy[0]
+        y0 = xy[1] - h if anchor_bottom else xy[1]
+        x0 = min(max(0, x0), self.size[0] - w - 1)
+        y0 = min(max(0, y0), self.size[1] - h - 1)
+        return x0, y0, x0 + w, y0 + h
+
+    def _text_box(self, draw, xy, text, border, anchor_right=False, anchor_bottom=False):
+        """White text on a dark box with a 2 px ``border`` colour; ``xy`` is the box's top-left
+        corner (its right / bottom edge with the anchors). Returns the box."""
+        box = self._measure(draw, xy, text, anchor_right, anchor_bottom)
+        left, top, _, _ = draw.multiline_textbbox((0, 0), text, font=self.font, spacing=3)
+        draw.rectangle(box, fill=TEXT_BOX, outline=border, width=2)
+        draw.multiline_text((box[0] + self._PAD - left, box[1] + self._PAD - top), text, fill=TEXT, font=self.font,
+                            spacing=3)
+        return box
+
+    def _draw_labels(self, draw, poses, colors, labels) -> None:
+        """Each label above-right of its car (else below-left, below-right, above-left: the first
+        place that covers no car and no earlier label), joined to the car by a line in its colour."""
+        reach = 0.25 * self.scale + 2  # px: a car's half length and then some
+        taken = [(cx - reach, cy - reach, cx + reach, cy + reach)
+                 for cx, cy in (self.to_pixels([x, y]) for x, y, _ in poses)]
+        offset = 1.6 * self.font_px
+        for i, text in enumerate(labels):
+            if not text or i >= len(poses):
+                continue
+            color = colors[i % len(colors)]
+            cx, cy = self.to_pixels([poses[i][0], poses[i][1]])
+            for right, bottom, dx, dy in ((False, True, offset, -offset), (True, False, -offset, offset),
+                                          (False, False, offset, offset), (True, True, -offset, -offset)):
+                box = self._measure(draw, (cx + dx, cy + dy), text, right, bottom)
+                if not any(_overlap(box, other) for other in taken):
+                    break
+            draw.line([(cx, cy), (cx + dx, cy + dy)], fill=color, width=2)
+            taken.append(self._text_box(draw, (cx + dx, cy + dy), text, color, right, bottom))
 
     def show(self, frame: np.ndarray) -> None:
         """Show a frame in a matplotlib window (the ``human`` render mode)."""
@@ -135,6 +199,11 @@ class Renderer:
 
             plt.close(self._window[0])
             self._window = None
+
+
+def _overlap(a, b) -> bool:
+    """Whether pixel boxes ``(x0, y0, x1, y1)`` overlap."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
 def save_episode(frames, path, fps: float = 10) -> Path:

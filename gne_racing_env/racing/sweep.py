@@ -153,10 +153,12 @@ def plot_sweep(result: SweepResult, out_dir: str | Path) -> list[Path]:
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
+    from ..envs.palette import car_colormap
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     norm = LogNorm(result.alphas[0], result.alphas[-1])
-    maps = {"car_0": plt.get_cmap("Blues"), "car_1": plt.get_cmap("Greens")}
+    maps = {car: plt.get_cmap(car_colormap(car)) for car in ("car_0", "car_1")}  # the shared palette
     styles = {"car_0": "-", "car_1": "--"}
 
     def color(car, k):
@@ -185,7 +187,7 @@ def plot_sweep(result: SweepResult, out_dir: str | Path) -> list[Path]:
     ax.set_aspect("equal")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
-    ax.set_title(f"{result.track.name}: predicted trajectories per alpha (car_0 solid blue, car_1 dashed green, "
+    ax.set_title(f"{result.track.name}: predicted trajectories per alpha (car_0 solid blue, car_1 dashed orange, "
                  f"normalized black)", fontsize=9)
     ax.legend(loc="best", fontsize=8)
     _colorbar(fig, ax, norm, "Greys")

@@ -62,7 +62,9 @@ def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: b
 
     The env is reset with the given states; every step each live agent acts on
     ``env.states``. With ``record=True`` the env must render ``rgb_array``: a frame is taken
-    at the start and after every step, with each agent's ``last_plan`` overlaid.
+    at the start and after every step, with each agent's ``last_plan`` overlaid, each car
+    labelled by :func:`describe` (its current alpha), the ego ringed, the gap in the caption
+    and the outcome on the last frame.
     """
     if set(agents) != set(env.possible_agents):
         raise ValueError(f"need one agent for each of {env.possible_agents}, got {sorted(agents)}")
@@ -74,10 +76,18 @@ def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: b
     before = {name: _counters(a) for name, a in agents.items()}  # agents may count across races
     _, infos = env.reset(options={"initial_states": initial_states, "allow_contact": allow_contact})
     initial_gap = signed_gap(env.track, infos[EGO]["state"][2], infos[OPPONENT]["state"][2])
-    frames = [env.render()] if record else []
     crash, offtrack, opp_offtrack = bool(infos[EGO]["contact"]), False, False
     last = infos
     taken = 0
+
+    def frame(*outcome):
+        for name, agent in agents.items():
+            env.set_label(name, describe(name, agent), ego=name == EGO)
+        gap = initial_gap + float(last[EGO]["progress"] - last[OPPONENT]["progress"])
+        env.set_caption(f"gap s_ego - s_opp = {gap:+.2f} m", *outcome)
+        return env.render()
+
+    frames = [frame()] if record else []
     while env.agents and taken < steps:
         states = env.states
         actions = {}
@@ -93,16 +103,49 @@ def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: b
         offtrack |= bool(last[EGO]["off_track"])
         opp_offtrack |= bool(last[OPPONENT]["off_track"])
         if record:
-            frames.append(env.render())
+            frames.append(frame())
     final_gap = initial_gap + float(last[EGO]["progress"] - last[OPPONENT]["progress"])
+    win = bool(final_gap > 0 and not crash and not offtrack)
+    if record:  # the last frame again (with the plans it showed), and the outcome
+        for name, agent in agents.items():
+            plan = getattr(agent, "last_plan", None)
+            if plan and name in plan and (taken == 0 or name in actions):
+                env.set_plan(name, plan[name])
+        frames[-1] = frame(outcome_text(win, crash, offtrack, opp_offtrack))
     after = {name: _counters(a) for name, a in agents.items()}
     return RaceResult(
-        win=bool(final_gap > 0 and not crash and not offtrack), crash=crash, offtrack=offtrack,
+        win=win, crash=crash, offtrack=offtrack,
         opponent_offtrack=opp_offtrack, initial_gap=initial_gap, final_gap=final_gap, steps=taken,
         solves={n: after[n][0] - before[n][0] for n in agents},
         failures={n: after[n][1] - before[n][1] for n in agents},
         solve_times={n: after[n][2][len(before[n][2]):] for n in agents},
         frames=frames)
+
+
+def outcome_text(win: bool, crash: bool, offtrack: bool, opponent_offtrack: bool = False) -> str:
+    """The race's outcome in words, from the ego's side (``"ego WINS"``, ``"ego loses (crash)"``, ...)."""
+    why = " (crash)" if crash else " (off track)" if offtrack else ""
+    if win:
+        return "ego WINS" + (" (opponent off track)" if opponent_offtrack else "")
+    return "ego loses" + why
+
+
+#: What each agent class is called in race labels.
+AGENT_NAMES = {"GNEMPCAgent": "GNE-MPC", "NormalizedAgent": "GNE-MPC", "MetaAlphaAgent": "meta-policy GNE-MPC",
+               "BlindMPCAgent": "blind MPC", "IBRAgent": "IBR", "RLDriverAgent": "RL driver"}
+
+
+def describe(name: str, agent) -> str:
+    """A car's label: ``"car_0 EGO: GNE-MPC, alpha 0.05"`` -- its name, ``EGO`` for ``car_0``, the
+    agent's type and, for agents with an ``alpha``, the one it plays now (a policy's or a
+    switching opponent's current alpha). Wrappers that drive through ``.agent`` (the study's
+    opponent) are described by the agent driving."""
+    inner = getattr(agent, "agent", None)
+    agent = inner if inner is not None else agent
+    kind = AGENT_NAMES.get(type(agent).__name__, type(agent).__name__)
+    alpha = getattr(agent, "alpha", None)
+    who = f"{name} EGO" if name == EGO else name
+    return f"{who}: {kind}" + (f", alpha {alpha:.3g}" if alpha is not None else "")
 
 
 def _counters(agent) -> tuple[int, int, list[float]]:
