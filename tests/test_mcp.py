@@ -194,7 +194,7 @@ def test_background_compile_swaps_in_the_library_and_caches_it(background_only):
     plain = facchinei("fac_vm", jit=False)
     first = facchinei("fac_bg")
     assert first.wait_compiled(timeout=120) and first.compiled and not first.compiling
-    assert [p.suffix for p in background_only.glob("fac_bg_*")] == [".so"]  # no marker, log or source left
+    assert sorted(p.suffix for p in background_only.glob("fac_bg_*")) == [".sha256", ".so"]  # no marker, log or source
     z, th = np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5])
     np.testing.assert_allclose(first.residual(z, th), plain.residual(z, th), rtol=1e-14)
     np.testing.assert_allclose(first.jacobian(z, th).toarray(), plain.jacobian(z, th).toarray(), rtol=1e-14)
@@ -239,3 +239,137 @@ def test_an_unwritable_cache_keeps_the_virtual_machine(tmp_path, monkeypatch):
     mcp = facchinei("fac_nowhere")
     assert not mcp.wait_compiled(timeout=1) and not mcp.compiled
     assert mcp.solve(np.array([1.0, 1.0]), np.zeros(3)).converged
+
+
+def _fac_functions(name):
+    F, z, th = _facchinei_expressions()
+    return [ca.Function(f"{name}_F", [z, th], [F]), ca.Function(f"{name}_J", [z, th], [ca.jacobian(F, z)])]
+
+
+def test_default_cache_is_per_user_and_private(tmp_path, monkeypatch):
+    from gne_racing_env.games import jit as jit_module
+
+    monkeypatch.delenv("GNE_RACING_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert jit_module.default_cache_dir() == tmp_path / "xdg" / "gne-racing"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/ignored")  # the XDG spec: only absolute paths count
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert jit_module.default_cache_dir() == tmp_path / "home" / ".cache" / "gne-racing"
+    monkeypatch.setenv("GNE_RACING_CACHE", str(tmp_path / "mine"))
+    assert jit_module.default_cache_dir() == tmp_path / "mine"
+    assert jit_module.cache_problem(tmp_path / "fresh" / "cache") is None
+    assert (tmp_path / "fresh" / "cache").stat().st_mode & 0o777 == 0o700
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+@pytest.mark.parametrize("how", ["world-writable", "foreign-owned"])
+def test_an_unsafe_cache_is_refused_with_one_line_and_never_written(tmp_path, monkeypatch, capfd, how):
+    import os
+
+    from gne_racing_env.games import jit as jit_module
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    if how == "world-writable":
+        shared.chmod(0o777)
+        expected = "others may write to it (mode 777)"
+    else:
+        uid = os.getuid()
+        monkeypatch.setattr(os, "getuid", lambda: uid + 1)
+        expected = f"it is owned by uid {uid}, not by you (uid {uid + 1})"
+    monkeypatch.setattr(jit_module, "CACHE_DIR", shared)
+    monkeypatch.setattr(jit_module, "_REFUSED", set())
+    monkeypatch.setattr(jit_module, "JIT_INSTRUCTIONS", (0, 0))
+    monkeypatch.setenv("GNE_RACING_JIT", "auto")
+    background = facchinei("fac_shared")  # would compile in the background: the virtual machine instead
+    assert not background.compiled and not background.compiling
+    now = facchinei("fac_shared_now", jit=True)  # compiled in a private temporary directory
+    assert now.compiled and now.solve(np.array([1.5, 0.5]), np.zeros(3)).converged
+    assert list(shared.iterdir()) == []
+    err = capfd.readouterr().err
+    assert err == (f"gne-racing: warning: not using the compile cache {shared}: {expected}; compiling privately or "
+                   "using CasADi's virtual machine (set GNE_RACING_CACHE to a directory only you can write)\n")
+
+
+def _replace(path, data: bytes) -> None:
+    """Put ``data`` at ``path`` as a new file (as a copy would): rewriting a library this
+    process has loaded in place would break the loaded mapping itself."""
+    tmp = path.with_suffix(".new")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+_CUT_SCRIPT = """
+import sys
+import numpy as np
+from gne_racing_env.games import jit
+import casadi as ca
+sys.path.insert(0, "tests")
+from test_mcp import _fac_functions
+functions = _fac_functions("fac_cut")
+compiled = jit.compile_functions(functions, "fac_cut")
+print(float(compiled[0](np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5]))[0]))
+"""
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_a_truncated_cached_library_is_rebuilt_not_loaded(tmp_path):
+    """The issue's crash: a library cut to its first 1,000 bytes in the cache, a new process
+    loads it (``ca.external`` mapped it and died of SIGBUS, exit 135)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from gne_racing_env.games import jit as jit_module
+
+    env = {**os.environ, "GNE_RACING_CACHE": str(tmp_path), "PYTHONPATH": str(Path(__file__).parents[1])}
+    run = lambda: subprocess.run([sys.executable, "-c", _CUT_SCRIPT], capture_output=True, text=True, env=env,
+                                 cwd=Path(__file__).parents[1], timeout=120)
+    first = run()
+    assert first.returncode == 0 and first.stderr == "", first.stderr
+    (lib,) = tmp_path.glob("fac_cut_*.so")
+    whole = lib.read_bytes()
+    assert jit_module.digest_path(lib).read_text() == jit_module.file_digest(lib)
+    lib.write_bytes(whole[:1000])
+    second = run()
+    assert second.returncode == 0 and second.stdout == first.stdout  # the same F(z), from a rebuilt library
+    assert second.stderr == (f"gne-racing: warning: cached library {lib} deleted, to be rebuilt: it does not match "
+                             "the digest recorded when it was built\n")
+    assert abs(len(lib.read_bytes()) - len(whole)) < 64  # whole again (gcc embeds the temporary source name)
+    assert jit_module.digest_path(lib).read_text() == jit_module.file_digest(lib)
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_a_library_that_does_not_load_is_deleted(tmp_path, monkeypatch, capfd):
+    from gne_racing_env.games import jit as jit_module
+
+    monkeypatch.setattr(jit_module, "CACHE_DIR", tmp_path)
+    functions = _fac_functions("fac_junk")
+    lib = jit_module.library_path(functions, "fac_junk")
+    _replace(lib, b"\x7fELF not really")  # its digest matches, but it is no shared object
+    jit_module.digest_path(lib).write_text(jit_module.file_digest(lib))
+    assert jit_module.load_library(lib, [f.name() for f in functions]) is None
+    assert not lib.exists() and not jit_module.digest_path(lib).exists()
+    assert capfd.readouterr().err.startswith(f"gne-racing: warning: cached library {lib} deleted, to be rebuilt: "
+                                             "it does not load (")
+    _replace(lib, b"no digest recorded")
+    jit_module.digest_path(lib).unlink(missing_ok=True)
+    compiled = jit_module.compile_functions(functions, "fac_junk")  # rebuilt, then loaded
+    assert jit_module.digest_path(lib).read_text() == jit_module.file_digest(lib)
+    z, th = np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5])
+    np.testing.assert_allclose(np.asarray(compiled[0](z, th)).ravel(), np.asarray(functions[0](z, th)).ravel())
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_background_compile_replaces_a_damaged_library(background_only, capfd):
+    from gne_racing_env.games import jit as jit_module
+
+    first = facchinei("fac_bg_cut")
+    assert first.wait_compiled(timeout=120)
+    (lib,) = background_only.glob("fac_bg_cut_*.so")
+    assert jit_module.digest_path(lib).read_text() == jit_module.file_digest(lib)  # recorded by the detached job
+    _replace(lib, lib.read_bytes()[:1000])
+    second = facchinei("fac_bg_cut")  # not loaded: deleted, compiled again in the background
+    assert not second.compiled and second.wait_compiled(timeout=120)
+    assert "deleted, to be rebuilt" in capfd.readouterr().err

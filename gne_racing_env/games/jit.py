@@ -6,8 +6,17 @@ function compiled by gcc runs 5-8x faster (the two-car racing game's Jacobian: 8
 problems of up to :data:`JIT_INSTRUCTIONS` at once (:func:`compile_functions`, a few
 seconds), larger ones up to :data:`JIT_BACKGROUND_MAX` in a detached process
 (:class:`BackgroundCompile`, ~40 s for the racing game) while the caller keeps using the
-virtual machine. Libraries are cached in :data:`CACHE_DIR` (``GNE_RACING_CACHE``) under a hash
-of the serialized functions, so each problem compiles once per machine.
+virtual machine. Libraries are cached in :data:`CACHE_DIR` under a hash of the serialized
+functions, so each problem compiles once per user and machine.
+
+A cached library is code this process runs, so the cache is guarded (:func:`safe_cache`):
+it is per user by default (``GNE_RACING_CACHE``, else ``$XDG_CACHE_HOME/gne-racing``, else
+``~/.cache/gne-racing``), created with mode 0700, and refused -- one line on stderr, then
+CasADi's virtual machine for background compiles, a private temporary directory for
+immediate ones -- when another user owns it or others may write to it. Every library's
+SHA-256 is recorded beside it (``<library>.sha256``) when it is built and checked before
+``ca.external`` loads it (:func:`load_library`): a library that does not match (truncated by a
+full disk, damaged, replaced) or does not load is deleted and rebuilt, never loaded.
 """
 from __future__ import annotations
 
@@ -17,14 +26,103 @@ import os
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import casadi as ca
 
-#: Where compiled CasADi functions are cached (override with ``GNE_RACING_CACHE``).
-CACHE_DIR = Path(os.environ.get("GNE_RACING_CACHE", Path(tempfile.gettempdir()) / "gne_racing_cache"))
+
+def default_cache_dir() -> Path:
+    """``GNE_RACING_CACHE`` if set, else ``$XDG_CACHE_HOME/gne-racing`` (an absolute
+    ``XDG_CACHE_HOME``, as the XDG spec requires), else ``~/.cache/gne-racing``."""
+    if os.environ.get("GNE_RACING_CACHE"):
+        return Path(os.environ["GNE_RACING_CACHE"])
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "gne-racing"
+
+
+#: Where compiled CasADi functions are cached (:func:`default_cache_dir`).
+CACHE_DIR = default_cache_dir()
+_REFUSED: set[Path] = set()
+
+
+def cache_problem(path: Path) -> str | None:
+    """Why ``path`` is not a safe cache, or ``None``: it is created (mode 0700) if missing, and
+    must then be a directory owned by this user that nobody else may write to."""
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = path.stat()
+    except OSError as exc:
+        return f"it cannot be created ({exc.strerror or exc})"
+    if st.st_uid != os.getuid():
+        return f"it is owned by uid {st.st_uid}, not by you (uid {os.getuid()})"
+    if st.st_mode & 0o022:
+        return f"others may write to it (mode {st.st_mode & 0o777:o})"
+    return None
+
+
+def _warn(message: str) -> None:
+    print(f"gne-racing: warning: {message}", file=sys.stderr)
+
+
+def safe_cache() -> Path | None:
+    """:data:`CACHE_DIR` if it is safe (:func:`cache_problem`), else ``None`` after a one-line
+    warning on stderr (once per directory and process)."""
+    problem = cache_problem(CACHE_DIR)
+    if problem is None:
+        return CACHE_DIR
+    if CACHE_DIR not in _REFUSED:
+        _REFUSED.add(CACHE_DIR)
+        _warn(f"not using the compile cache {CACHE_DIR}: {problem}; compiling privately or using CasADi's "
+              f"virtual machine (set GNE_RACING_CACHE to a directory only you can write)")
+    return None
+
+
+def digest_path(lib: Path) -> Path:
+    """Where the SHA-256 of ``lib`` recorded at build time lives."""
+    return lib.with_suffix(".sha256")
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+#: Records ``sha256(argv[1])`` in ``argv[2]`` (used by the detached compile's shell script).
+_DIGEST_SCRIPT = ("import hashlib, sys; d = hashlib.sha256(open(sys.argv[1], 'rb').read()).hexdigest(); "
+                  "open(sys.argv[2], 'w').write(d)")
+
+
+def load_library(lib: Path, names: list[str]) -> list[ca.Function] | None:
+    """The functions ``names`` of ``lib`` via ``ca.external`` if its bytes match the digest
+    recorded when it was built; ``None`` if there is no library. A library without a recorded
+    digest, with a different one, or that fails to load is deleted (with a one-line warning)
+    so that it gets rebuilt, and ``None`` is returned."""
+    try:
+        recorded = digest_path(lib).read_text().strip()
+        matches = file_digest(lib) == recorded
+    except FileNotFoundError:
+        if not lib.exists():
+            return None
+        matches = False
+    if matches:
+        try:
+            return [ca.external(n, str(lib)) for n in names]
+        except RuntimeError as exc:
+            problem = f"it does not load ({str(exc).strip().splitlines()[-1][:200]})"
+    else:
+        problem = "it does not match the digest recorded when it was built"
+    _warn(f"cached library {lib} deleted, to be rebuilt: {problem}")
+    for path in (lib, digest_path(lib)):
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return None
 
 
 def compiler_available() -> bool:
@@ -32,13 +130,14 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def library_path(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)) -> Path:
-    """Where the compiled ``functions`` live in :data:`CACHE_DIR`: keyed by a hash of their
-    serialized expression graphs, the compiler flags and the CasADi version."""
+def library_path(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",),
+                 directory: Path | None = None) -> Path:
+    """Where the compiled ``functions`` live in ``directory`` (default :data:`CACHE_DIR`): keyed
+    by a hash of their serialized expression graphs, the compiler flags and the CasADi version."""
     digest = hashlib.sha256(" ".join((ca.__version__, *flags)).encode())
     for f in functions:
         digest.update(f.serialize().encode())
-    return CACHE_DIR / f"{name}_{digest.hexdigest()[:20]}.so"
+    return (CACHE_DIR if directory is None else directory) / f"{name}_{digest.hexdigest()[:20]}.so"
 
 
 def _write_source(functions: list[ca.Function], lib: Path) -> Path:
@@ -50,8 +149,7 @@ def _write_source(functions: list[ca.Function], lib: Path) -> Path:
             ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
             f = ca.Function(f.name(), ins, [ca.cse(out) for out in f.call(ins)], f.name_in(), f.name_out())
         cg.add(f)
-    CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=CACHE_DIR) as tmp:
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         cg.generate(tmp + os.sep)
         source = lib.with_suffix(f".{os.getpid()}.c")
         os.replace(Path(tmp, f"{lib.stem}.c"), source)
@@ -68,31 +166,58 @@ def _compile_command(source: Path, lib: Path, flags: tuple[str, ...]) -> tuple[l
 def compile_functions(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)) -> list[ca.Function]:
     """The same functions compiled to C and loaded with ``ca.external`` (waits for the compiler).
 
-    The shared library is cached at :func:`library_path`, so the same problem compiles once
-    per machine. Raises ``RuntimeError`` when compiling fails.
+    The shared library is cached at :func:`library_path` with its digest, so the same problem
+    compiles once per user and machine; with no safe cache (:func:`safe_cache`) it is built in
+    a private temporary directory, loaded and deleted. Raises ``RuntimeError`` when compiling
+    or loading fails.
     """
-    lib = library_path(functions, name, flags)
-    if not lib.exists():
-        source = _write_source(functions, lib)
-        cmd, partial = _compile_command(source, lib, flags)
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"compiling {name} failed: {proc.stderr.strip()[:500]}")
-            os.replace(partial, lib)
-        finally:
-            source.unlink(missing_ok=True)
-            partial.unlink(missing_ok=True)
-    return [ca.external(f.name(), str(lib)) for f in functions]
+    names = [f.name() for f in functions]
+    cache = safe_cache()
+    if cache is None:
+        with tempfile.TemporaryDirectory(prefix="gne-racing-") as private:
+            lib = library_path(functions, name, flags, Path(private))
+            _build(functions, name, flags, lib)
+            return _load_built(lib, names)
+    lib = library_path(functions, name, flags, cache)
+    loaded = load_library(lib, names)
+    if loaded is None:
+        _build(functions, name, flags, lib)
+        loaded = _load_built(lib, names)
+    return loaded
+
+
+def _build(functions, name, flags, lib: Path) -> None:
+    """Compile ``functions`` into ``lib``, its digest recorded first (so a library in place
+    always has one)."""
+    source = _write_source(functions, lib)
+    cmd, partial = _compile_command(source, lib, flags)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling {name} failed: {proc.stderr.strip()[:500]}")
+        digest_path(lib).write_text(file_digest(partial))
+        os.replace(partial, lib)
+    finally:
+        source.unlink(missing_ok=True)
+        partial.unlink(missing_ok=True)
+
+
+def _load_built(lib: Path, names: list[str]) -> list[ca.Function]:
+    loaded = load_library(lib, names)
+    if loaded is None:
+        raise RuntimeError(f"the library just compiled, {lib}, does not load")
+    return loaded
 
 
 class BackgroundCompile:
     """Compiles ``functions`` to :func:`library_path` in a detached process (it finishes even
     if this one exits; ``flock`` makes the machine's background compiles take turns).
 
-    :meth:`poll` returns the compiled functions once the library exists (else ``None``);
-    :attr:`failed` says the compile failed (``<library>.failed``; the compiler's output is
-    kept in ``<library>.log``), was killed, or could not start (e.g. an unwritable cache).
+    :meth:`poll` returns the compiled functions once the library exists and matches its
+    digest (else ``None``); :attr:`failed` says the compile failed (``<library>.failed``; the
+    compiler's output is kept in ``<library>.log``), was killed, could not start (e.g. an
+    unwritable cache), the cache is refused (:func:`safe_cache`), or the library it made did
+    not verify or load (deleted: the next process rebuilds it).
     Several processes asking for the same library start one compile between them: the
     first leaves a ``<library>.building`` marker, the others wait for the library.
     """
@@ -102,10 +227,15 @@ class BackgroundCompile:
 
     def __init__(self, functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)):
         self.names = [f.name() for f in functions]
-        self.lib = library_path(functions, name, flags)
+        cache = safe_cache()
+        self.lib = library_path(functions, name, flags, cache)
         self.marker, self.log = self.lib.with_suffix(".building"), self.lib.with_suffix(".log")
         self.failed_marker = self.lib.with_suffix(".failed")
-        if not (self.lib.exists() or self.failed_marker.exists() or self._building_elsewhere()):
+        self._unusable, self._ready = cache is None, None
+        if self._unusable:
+            return
+        self._ready = load_library(self.lib, self.names)  # a damaged library is deleted here
+        if not (self._ready or self.failed_marker.exists() or self._building_elsewhere()):
             try:
                 self._start(functions, flags)
             except OSError:  # no cache to write to: nothing runs, so `failed` holds
@@ -124,10 +254,12 @@ class BackgroundCompile:
         q = " ".join(map(shlex.quote, cmd))
         partial, lib, marker, failed, log = (shlex.quote(str(p)) for p in (partial, self.lib, self.marker,
                                                                             self.failed_marker, self.log))
-        script = (f"if {q}; then mv -f {partial} {lib}; rm -f {log}; else touch {failed}; fi; "
+        digest = shlex.quote(str(digest_path(self.lib)))
+        record = " ".join(map(shlex.quote, (sys.executable, "-c", _DIGEST_SCRIPT))) + f" {partial} {digest}"
+        script = (f"if {q} && {record}; then mv -f {partial} {lib}; rm -f {log}; else touch {failed}; fi; "
                   f"rm -f {partial} {marker} {shlex.quote(str(source))}")
         lock = shutil.which("flock")
-        argv = [lock, str(CACHE_DIR / "compile.lock"), "sh", "-c", script] if lock else ["sh", "-c", script]
+        argv = [lock, str(self.lib.parent / "compile.lock"), "sh", "-c", script] if lock else ["sh", "-c", script]
         with open(self.log, "w") as log:
             subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                              start_new_session=True)
@@ -140,13 +272,13 @@ class BackgroundCompile:
 
     @property
     def failed(self) -> bool:
-        return self.failed_marker.exists() or not (self.lib.exists() or self._building_elsewhere())
+        return self._unusable or self.failed_marker.exists() or not (self.lib.exists() or self._building_elsewhere())
 
     def poll(self) -> list[ca.Function] | None:
-        """The compiled functions if the library is ready, else ``None``."""
-        if not self.lib.exists():
-            return None
-        return [ca.external(n, str(self.lib)) for n in self.names]
+        """The compiled functions if the library is ready and verified, else ``None``."""
+        if self._ready is None and not self._unusable:
+            self._ready = load_library(self.lib, self.names)  # a bad one is deleted: `failed` then holds
+        return self._ready
 
 
 #: ``jit=None`` compiles ``F`` and ``dF/dz`` right away when together they have this many CasADi
@@ -175,5 +307,5 @@ def jit_mode(functions: list[ca.Function]) -> str | None:
     if JIT_INSTRUCTIONS[0] <= total <= JIT_INSTRUCTIONS[1]:
         return "now"
     if mode == "auto" and JIT_INSTRUCTIONS[1] < total <= JIT_BACKGROUND_MAX:
-        return "background"
+        return "background" if safe_cache() is not None else None
     return None
