@@ -36,9 +36,13 @@ def test_two_gne_agents_race_20_steps_from_paper_mc(games, track):
                 assert np.all(np.isfinite(actions[agent.agent_id]))
                 for car, xy in agent.last_plan.items():
                     env.set_plan(car, xy)
-        env.step(actions)
+        _, _, terms, _, infos = env.step(actions)
         steps += 1
-    assert steps == 20 or not env.agents
+        for car, done in terms.items():  # neither car touches the other or leaves the track
+            assert not infos[car]["contact"] and not infos[car]["off_track"]
+            assert not done or infos[car]["finished"]  # the only way out: the end of an open track
+    if env.track.closed:
+        assert steps == 20 and env.agents == ["car_0", "car_1"]
     for agent in (ego, opp):
         assert sum(agent.stats.statuses.values()) == len(agent.stats.solve_times) + agent.stats.statuses["contact"] \
             + agent.stats.statuses["off_track"]
@@ -96,6 +100,32 @@ def test_solver_failures_fall_back_to_the_shifted_plan_then_brake(games, monkeyp
     assert agent.stats.last_status == "fallback_brake" and u[0] == pytest.approx(PAPER_PARAMS[1].a_min)
     assert agent.stats.failures == game.horizon and agent.stats.solves == game.horizon + 1
     assert len(agent.stats.solve_times) == game.horizon + 1
+
+
+def test_second_act_warm_starts_from_the_shifted_previous_solution(games, monkeypatch):
+    game = games["straight"]
+    track = game.track
+    states = {"car_0": frenet_state(track, 1.0, 1.0, 0.15), "car_1": frenet_state(track, 2.0, 0.3, -0.1)}
+    agent = GNEMPCAgent("car_1", alpha=0.5, game=game)
+    agent.act(states)
+    first = agent.last_solution
+    later = {"car_0": frenet_state(track, 1.0, 1.1, 0.15), "car_1": frenet_state(track, 2.0, 0.5, -0.1)}
+    expected = game.shift(first, agent.project(game.unwrap(later)))
+    guesses, solve = [], game.solve
+
+    def spy(*args, **kwargs):
+        guesses.append(kwargs.get("initial_guess"))
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(game, "solve", spy)
+    agent.act(later)
+    assert agent.stats.last_status == "solved" and len(guesses) == 1  # warm solve converged, no cold retry
+    guess = guesses[0]
+    assert guess is not None
+    for car in game.players:
+        np.testing.assert_array_equal(guess.x[car], expected.x[car])
+    np.testing.assert_array_equal(guess.sigma, expected.sigma)
+    assert agent.last_solution.iterations <= 10  # a warm start: a few Newton steps
 
 
 def test_agent_plan_follows_its_alpha(games):

@@ -69,3 +69,20 @@ def test_violation_within_tolerance_does_not_break_best_responses():
     assert report.feasibility == pytest.approx(2e-9 + max(0.0, sol.x["P2"][0] - sol.x["P3"][0]), abs=1e-9)
     assert report.is_equilibrium
     assert set(report.statuses.values()) <= {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+
+
+def test_a_failed_best_response_is_never_certified(monkeypatch):
+    """IPOPT stopped at 0 iterations returns the start point: zero gaps, yet nothing is proven."""
+    import casadi as ca
+
+    nlpsol = ca.nlpsol
+
+    def no_iterations(name, plugin, nlp, opts):
+        return nlpsol(name, plugin, nlp, {**opts, "ipopt.max_iter": 0})
+
+    monkeypatch.setattr(ca, "nlpsol", no_iterations)
+    game = facchinei()
+    report = game.verify(moved(game.solve(), P1=0.7))  # not an equilibrium: P1's best response is 0.75
+    assert report.statuses == {"P1": "Maximum_Iterations_Exceeded", "P2": "Maximum_Iterations_Exceeded"}
+    assert report.gaps == {"P1": 0.0, "P2": 0.0} and report.feasibility == 0.0
+    assert not report.is_equilibrium

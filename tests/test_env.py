@@ -95,6 +95,19 @@ def test_reward_is_progress_minus_opponent_progress_closed_form():
     assert rewards["car_1"] == pytest.approx(progress_1 - progress_0, abs=1e-12)
 
 
+def test_three_car_reward_subtracts_the_best_opponent_closed_form():
+    env = parallel_env(track="straight", n_cars=3)
+    speeds = {"car_0": 1.0, "car_1": 2.0, "car_2": 1.5}
+    env.reset(options={"initial_states": {a: frenet_state("straight", v, 1.0 + 2.0 * i)
+                                          for i, (a, v) in enumerate(speeds.items())}})
+    _, rewards, _, _, _ = env.step({a: [0.0, 0.0] for a in env.agents})
+    progress = {a: v * 0.1 for a, v in speeds.items()}  # constant speed on a straight
+    for a in speeds:
+        best_other = max(p for b, p in progress.items() if b != a)
+        assert rewards[a] == pytest.approx(progress[a] - best_other, abs=1e-12)
+    assert rewards == pytest.approx({"car_0": -0.1, "car_1": 0.05, "car_2": -0.05}, abs=1e-12)
+
+
 def test_single_car_reward_is_progress():
     env = parallel_env(track="straight", n_cars=1)
     env.reset(options={"initial_states": {"car_0": [1.0, 0.0, 1.0, 0.0]}})

@@ -33,3 +33,14 @@ def test_mcnemar_exact_counts_and_p_value():
     assert mcnemar_exact([True, False], [True, False]).p_value == 1.0
     with pytest.raises(ValueError):
         mcnemar_exact([True], [True, False])
+
+
+def test_wilson_interval_honours_the_confidence_closed_form():
+    z, k, n = 2.5758, 7, 40  # z of a two-sided 99% interval
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    low, high = wilson_interval(k, n, confidence=0.99)
+    assert low == pytest.approx(centre - half, abs=2e-5) and high == pytest.approx(centre + half, abs=2e-5)
+    low95, high95 = wilson_interval(k, n)
+    assert low < low95 and high > high95
