@@ -32,7 +32,7 @@ from tqdm import tqdm
 from ..envs.alpha_select import RACE_STEPS
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
-from .opponents import OPPONENT_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
+from .opponents import ALL_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
 from .race import EGO, OPPONENT, make_race_env, run_race
 from .stats import mcnemar_exact, wilson_interval
 
@@ -186,7 +186,7 @@ def _rates(rows: list[dict]) -> dict:
 
 def summarize(config: EvalConfig, records: list[dict]) -> dict:
     """The results document (module docstring) from the raced records."""
-    types = sorted({r["opponent"]["kind"] for r in records}, key=OPPONENT_TYPES.index)
+    types = sorted({r["opponent"]["kind"] for r in records}, key=ALL_TYPES.index)
     by_type = {t: [r for r in records if r["opponent"]["kind"] == t] for t in types}
     best = {t: max(config.alphas, key=lambda a: (sum(r[fixed_name(a)]["win"] for r in rows),
                                                  np.mean([r[fixed_name(a)]["final_gap"] for r in rows])))

@@ -14,9 +14,11 @@ normalized, ``> 1`` yielding). The types (:data:`OPPONENT_TYPES`):
                 (:data:`SWITCH_WINDOW`; steps 6..14 of a 20-step race), or the reverse
                 (a fair coin)
 ``blind``       the opponent-blind MPC baseline (:class:`agents.BlindMPCAgent`)
+``rl``          the shipped learned driver (:class:`agents.RLDriverAgent`); not in ``mixed``
+                (the alpha policy was trained and evaluated without it), ask for it by name
 =============  ==================================================================
 
-A *population* is a tuple of type names drawn uniformly; ``"mixed"`` is all five.
+A *population* is a tuple of type names drawn uniformly; ``"mixed"`` is the first five.
 """
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ import numpy as np
 #: Type name -> log-uniform alpha range of the fixed-alpha GNE types.
 ALPHA_RANGES = {"aggressive": (0.05, 0.3), "normalized": (0.5, 2.0), "yielding": (3.0, 20.0)}
 OPPONENT_TYPES = ("aggressive", "normalized", "yielding", "switching", "blind")
+#: Every type :func:`parse_population` accepts: the population's and the learned driver.
+ALL_TYPES = OPPONENT_TYPES + ("rl",)
 #: Named populations for ``--population``; a comma-separated list of types works too.
 POPULATIONS = {"mixed": OPPONENT_TYPES, "gne": ("aggressive", "normalized", "yielding"),
                "fixed": ("aggressive", "normalized", "yielding", "blind")}
@@ -65,10 +69,10 @@ def parse_population(population: str | tuple[str, ...]) -> tuple[str, ...]:
         types = POPULATIONS.get(population, tuple(t.strip() for t in population.split(",") if t.strip()))
     else:
         types = tuple(population)
-    unknown = [t for t in types if t not in OPPONENT_TYPES]
+    unknown = [t for t in types if t not in ALL_TYPES]
     if not types or unknown:
         raise ValueError(f"unknown opponent population {population!r}; use one of {', '.join(POPULATIONS)} "
-                         f"or a comma-separated list of {', '.join(OPPONENT_TYPES)}")
+                         f"or a comma-separated list of {', '.join(ALL_TYPES)}")
     return types
 
 
@@ -81,8 +85,8 @@ def sample_opponent(rng: np.random.Generator, population=OPPONENT_TYPES, race_st
     switches, its switch step within a race of ``race_steps`` steps (module docstring)."""
     types = parse_population(population)
     kind = types[int(rng.integers(len(types)))]
-    if kind == "blind":
-        return OpponentSpec("blind")
+    if kind in ("blind", "rl"):
+        return OpponentSpec(kind)
     if kind == "switching":
         first, second = ("aggressive", "yielding") if rng.uniform() < 0.5 else ("yielding", "aggressive")
         first_step, last_step = switch_steps(race_steps)
@@ -96,8 +100,8 @@ class Opponent:
     """The ``car_1`` agent playing an :class:`OpponentSpec`; reconfigured per race by :meth:`set_spec`.
 
     It owns one GNE-MPC agent (its alpha set every step from the spec's schedule, which
-    rebuilds nothing) and one opponent-blind MPC, and delegates ``act``/``stats``/``last_plan``
-    to the one the spec names. Counts its own steps since :meth:`reset`, so it works with
+    rebuilds nothing), one opponent-blind MPC and (loaded when first needed) the learned
+    driver, and delegates ``act``/``stats``/``last_plan`` to the one the spec names. Counts its own steps since :meth:`reset`, so it works with
     :func:`gne_racing_env.study.race.run_race`.
 
     Args:
@@ -110,18 +114,26 @@ class Opponent:
 
         self.gne = GNEMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=game)
         self.blind = BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=self.gne.game)
+        self._rl, self._rl_args = None, (agent_id, track, vehicle_params)
         self.spec = OpponentSpec("normalized", 1.0, 1.0)
         self.step_count = 0
 
     def set_spec(self, spec: OpponentSpec) -> None:
         """Play ``spec`` from the next race on (call :meth:`reset` too when starting a race)."""
-        if spec.kind not in OPPONENT_TYPES:
-            raise ValueError(f"unknown opponent type {spec.kind!r}; available: {', '.join(OPPONENT_TYPES)}")
+        if spec.kind not in ALL_TYPES:
+            raise ValueError(f"unknown opponent type {spec.kind!r}; available: {', '.join(ALL_TYPES)}")
         self.spec = spec
 
     @property
     def agent(self):
-        """The agent currently driving: the blind MPC or the GNE-MPC."""
+        """The agent currently driving: the blind MPC, the learned driver or the GNE-MPC."""
+        if self.spec.kind == "rl":
+            if self._rl is None:
+                from agents import RLDriverAgent
+
+                agent_id, track, params = self._rl_args
+                self._rl = RLDriverAgent(agent_id=agent_id, track=track, vehicle_params=params)
+            return self._rl
         return self.blind if self.spec.kind == "blind" else self.gne
 
     @property
@@ -140,7 +152,7 @@ class Opponent:
 
     def act(self, states) -> np.ndarray:
         """Input ``[a, delta]`` (m/s^2, rad) for the cars' 6-states, per the spec's schedule."""
-        if self.spec.kind != "blind":
+        if self.spec.kind not in ("blind", "rl"):
             self.gne.alpha = self.spec.alpha_at(self.step_count)
         self.step_count += 1
         return self.agent.act(states)

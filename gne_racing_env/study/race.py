@@ -155,15 +155,16 @@ def _counters(agent) -> tuple[int, int, list[float]]:
             list(getattr(stats, "solve_times", [])))
 
 
-AGENT_KINDS = ("gne", "blind", "ibr", "meta")
+AGENT_KINDS = ("gne", "blind", "ibr", "meta", "rl")
 
 
 def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
-    ``ibr`` (iterated best response) or ``meta`` (GNE-MPC whose alpha comes from the shipped
-    policy, ``train/models/alpha_ppo.zip``; ``steps`` is the race length it is told). The
-    baselines and ``meta`` ignore ``alpha``."""
-    from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent
+    ``ibr`` (iterated best response), ``meta`` (GNE-MPC whose alpha comes from the shipped
+    policy, ``train/models/alpha_ppo.zip``; ``steps`` is the race length it is told) or ``rl``
+    (the shipped learned driver, ``train/models/driver_ppo.zip``). The baselines, ``meta`` and
+    ``rl`` ignore ``alpha``."""
+    from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent, RLDriverAgent
 
     if kind == "meta":
         from .evaluate import DEFAULT_MODEL
@@ -172,6 +173,8 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
         return MetaAlphaAgent(DEFAULT_MODEL, agent_id, track=track, steps=steps, opponent=other,
                               vehicle_params=vehicle_params)
 
+    if kind == "rl":
+        return RLDriverAgent(agent_id=agent_id, track=track, vehicle_params=vehicle_params)
     if kind == "gne":
         return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)
     if kind == "blind":
