@@ -67,9 +67,22 @@ def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
     assert text in err.lower() and "\n" not in err and "Traceback" not in err
 
 
-def test_ray_backend_gives_the_local_results(study, tmp_path):
+def test_ray_backend_gives_the_local_results_and_exits_cleanly(study, tmp_path):
+    """In a subprocess, as a user runs it: at exit pymunk's spaces were freed during interpreter
+    finalization (1,431 cffi "def_extern() was not called" lines, then SIGSEGV, exit 139)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
     pytest.importorskip("ray")
-    small = StudyConfig(runs=2, seed=7, steps=4)  # the first two starts of CONFIG's seed
-    on_ray = run_study(small, tmp_path, workers=2, backend="ray", progress=False)
+    root = Path(__file__).parents[1]
+    code = "import sys; from gne_racing_env.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.run([sys.executable, "-c", code, "montecarlo", "--backend", "ray", "--runs", "2", "--seed", "7",
+                           "--steps", "4", "--workers", "2", "--out", str(tmp_path)], capture_output=True, text=True,
+                          cwd=root, env={**os.environ, "PYTHONPATH": str(root)}, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.replace("\r", "\n").splitlines() if line.strip()]
+    assert lines and all(line.startswith("races:") for line in lines), lines[:5]  # the progress bar only
     local, _, _ = study
-    assert on_ray["races"] == local["races"][:2]
+    assert json.loads((tmp_path / "results.json").read_text())["races"] == local["races"][:2]

@@ -8,9 +8,17 @@ boxes 1 cm apart are not in contact.
 
 The optional bump response (:func:`bump`) resolves a car-car contact by an equal-mass
 impulse along pymunk's contact normal and a positional push that separates the boxes.
+
+Every model still alive at interpreter exit is closed by an ``atexit`` hook: pymunk frees a
+space through cffi callbacks into Python, and when that happens during interpreter
+finalization (a Ray driver's exit keeps the models alive until then) cffi refuses the calls
+("@ffi.def_extern() was not called in the current subinterpreter", once per shape) and the
+process dies of SIGSEGV. Closing them while the interpreter still runs frees them cleanly.
 """
 from __future__ import annotations
 
+import atexit
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +72,11 @@ class ContactModel:
             self.shapes.append(shape)
         self._index = {shape: i for i, shape in enumerate(self.shapes)}
         self._present = [True] * len(self.shapes)
+        _LIVE.add(self)
+
+    def close(self) -> None:
+        """Free the pymunk space, bodies and shapes now; the model is unusable afterwards."""
+        self.space = self.bodies = self.shapes = self._index = None
 
     def set_poses(self, X, Y, psi) -> None:
         """Place every car's box at its centre ``(X, Y)`` (m) with heading ``psi`` (rad)."""
@@ -104,6 +117,15 @@ class ContactModel:
                     normal = np.array(hit.contact_point_set.normal, dtype=float)
                     contacts[key] = Contact(key[0], key[1], normal if i == key[0] else -normal, depth)
         return list(contacts.values()), touches
+
+
+_LIVE: weakref.WeakSet[ContactModel] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for model in list(_LIVE):
+        model.close()
 
 
 def bump(states: np.ndarray, contacts, track: Track, v_max, restitution: float = 0.3,

@@ -7,6 +7,7 @@ cluster when ``RAY_ADDRESS`` is set, else starts a local one with ``workers`` CP
 """
 from __future__ import annotations
 
+import logging
 import os
 
 
@@ -21,7 +22,7 @@ def race_pairs_on_ray(config, jobs, workers: int):
     started_here = not ray.is_initialized()
     if started_here:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no telemetry from a local cluster
-        ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
     try:
         actor_class = ray.remote(num_cpus=1)(PairRacer)
         actors = [actor_class.remote(config) for _ in range(max(1, workers))]
