@@ -5,21 +5,21 @@ import argparse
 import os
 from pathlib import Path
 
-from gne_racing_env.cli import command
+from gne_racing_env.cli import check_output_dir, command, nonnegative_int, positive_int
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     from gne_racing_env.study.evaluate import DEFAULT_MODEL, FIXED_ALPHAS, RACE_STEPS
 
-    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained policy .zip (default: shipped)")
-    parser.add_argument("--episodes", type=int, default=100, help="held-out races (default 100)")
-    parser.add_argument("--seed", type=int, default=1000, help="seed of the held-out races (default 1000)")
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained policy .zip (the shipped one)")
+    parser.add_argument("--episodes", type=int, default=100, help="held-out races")
+    parser.add_argument("--seed", type=nonnegative_int, default=1000, help="seed of the held-out races")
     parser.add_argument("--population", default="mixed", help="opponent types: mixed, gne, fixed or a list")
     parser.add_argument("--alphas", type=float, nargs="+", default=list(FIXED_ALPHAS), help="fixed alphas to race")
-    parser.add_argument("--steps", type=int, default=RACE_STEPS, help=f"race steps of 0.1 s (default {RACE_STEPS})")
+    parser.add_argument("--steps", type=int, default=RACE_STEPS, help="race steps of 0.1 s")
     parser.add_argument("--k", type=int, default=None,
-                        help="race steps per policy decision (default: as the policy was trained)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel workers")
+                        help="race steps per policy decision (None: as the policy was trained)")
+    parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
 
 
@@ -28,6 +28,7 @@ def _run(args: argparse.Namespace) -> int:
 
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
                         alphas=tuple(args.alphas), steps=args.steps, k=args.k)
+    check_output_dir(args.out)
     results = run_evaluation(config, args.out, workers=args.workers)
     print(markdown_table(results))
     print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'win_rate_by_opponent.png'} "

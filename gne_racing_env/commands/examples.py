@@ -6,14 +6,13 @@ import argparse
 import json
 from pathlib import Path
 
-from gne_racing_env.cli import command
+from gne_racing_env.cli import check_output_file, command
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="PATH", type=Path, default=None,
                         help="also write the records as a JSON list to PATH")
-    parser.add_argument("--tol", type=float, default=1e-6,
-                        help="max abs error counted as a match (default 1e-6)")
+    parser.add_argument("--tol", type=float, default=1e-6, help="max abs error counted as a match")
 
 
 def _fmt(values: dict) -> str:
@@ -40,10 +39,11 @@ def _run(args: argparse.Namespace) -> int:
 
     if not args.tol > 0:
         raise ValueError(f"--tol must be positive, got {args.tol}")
+    if args.json is not None:
+        check_output_file(args.json, "--json")
     records = example_records() + selection_records()
     print(render(records, args.tol))
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(records, indent=2))
         print(f"wrote {args.json}")
     return 0 if all(r["max_abs_error"] <= args.tol for r in records) else 1

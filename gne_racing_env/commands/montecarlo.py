@@ -5,17 +5,17 @@ import argparse
 import os
 from pathlib import Path
 
-from gne_racing_env.cli import command
+from gne_racing_env.cli import check_output_dir, command, nonnegative_int, positive_float, positive_int
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=int, default=100, help="number of starts (default 100)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
+    parser.add_argument("--runs", type=int, default=100, help="number of starts")
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the starts")
     parser.add_argument("--ego-alpha", type=float, default=0.05, help="ego alpha of the non-normalized strategy")
-    parser.add_argument("--opponent-alpha", type=float, default=1.0, help="opponent alpha (default 1)")
-    parser.add_argument("--track", default="L", help="track name (default L)")
-    parser.add_argument("--steps", type=int, default=20, help="closed-loop steps of 0.1 s (default 20)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel workers")
+    parser.add_argument("--opponent-alpha", type=float, default=1.0, help="opponent alpha")
+    parser.add_argument("--track", default="L", help="track name")
+    parser.add_argument("--steps", type=int, default=20, help="closed-loop steps of 0.1 s")
+    parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/montecarlo"), help="output directory")
 
@@ -27,6 +27,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     config = StudyConfig(runs=args.runs, seed=args.seed, ego_alpha=args.ego_alpha,
                          opponent_alpha=args.opponent_alpha, track=args.track, steps=args.steps)
+    check_output_dir(args.out)
     results = run_study(config, args.out, workers=args.workers, backend=args.backend)
     print(f"{results['runs']} paired races on {config.track}, seed {config.seed}, opponent alpha "
           f"{config.opponent_alpha:g}")

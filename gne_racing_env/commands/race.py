@@ -11,29 +11,21 @@ from pathlib import Path
 
 import numpy as np
 
-from gne_racing_env.cli import command
+from gne_racing_env.cli import check_output_file, command, nonnegative_int, positive_float, positive_int
 from gne_racing_env.study.race import AGENT_KINDS
 
 
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
 def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> None:
-    parser.add_argument("--seed", type=int, default=0, help="seed of the paper_mc start (default 0)")
-    parser.add_argument("--steps", type=int, default=20 if not demo else 30,
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the paper_mc start")
+    parser.add_argument("--steps", type=positive_int, default=20 if not demo else 30,
                         help="closed-loop steps of 0.1 s")
     parser.add_argument("--gif", type=Path, default=Path("race.gif"), help="where to save the race GIF")
     parser.add_argument("--no-gif", action="store_true", help="do not render or save a GIF")
     if demo:
         return
-    parser.add_argument("--track", default="L", help="track name: L, straight, curve (default L)")
-    parser.add_argument("--ego-alpha", type=_positive, default=0.05, help="ego aggressiveness (default 0.05)")
-    parser.add_argument("--opponent-alpha", type=_positive, default=1.0, help="opponent alpha (default 1)")
+    parser.add_argument("--track", default="L", help="track name: L, straight, curve")
+    parser.add_argument("--ego-alpha", type=positive_float, default=0.05, help="ego aggressiveness")
+    parser.add_argument("--opponent-alpha", type=positive_float, default=1.0, help="opponent alpha")
     parser.add_argument("--ego-agent", choices=AGENT_KINDS, default="gne", help="ego agent type")
     parser.add_argument("--opponent-agent", choices=AGENT_KINDS, default="gne", help="opponent agent type")
 
@@ -46,6 +38,8 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
 
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
+    if gif is not None:
+        check_output_file(gif, "--gif")
     env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
     start = sample_paper_mc(env.track, np.random.default_rng(seed))
     agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
@@ -67,7 +61,6 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     if gif is not None:
         from gne_racing_env.envs.rendering import save_episode
 
-        gif.parent.mkdir(parents=True, exist_ok=True)
         save_episode(result.frames, gif, fps=1.0 / env.dt)
         print(f"saved {gif}")
     env.close()

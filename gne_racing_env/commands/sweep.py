@@ -2,17 +2,17 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from gne_racing_env.cli import command
+from gne_racing_env.cli import check_output_dir, command, positive_int
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--track", choices=("straight", "curve"), default="straight",
-                   help="track of the example (default: straight)")
-    p.add_argument("--out", required=True, help="output directory for the PNG figures and sweep.json")
-    p.add_argument("--n-alpha", type=int, default=33, help="number of log-spaced alpha values (default: 33)")
-    p.add_argument("--alpha-min", type=float, default=1e-2, help="smallest alpha, < 1 (default: 0.01)")
-    p.add_argument("--alpha-max", type=float, default=1e2, help="largest alpha, > 1 (default: 100)")
+    p.add_argument("--track", choices=("straight", "curve"), default="straight", help="track of the example")
+    p.add_argument("--out", type=Path, required=True, help="output directory for the PNG figures and sweep.json")
+    p.add_argument("--n-alpha", type=positive_int, default=33, help="number of log-spaced alpha values")
+    p.add_argument("--alpha-min", type=float, default=1e-2, help="smallest alpha, < 1")
+    p.add_argument("--alpha-max", type=float, default=1e2, help="largest alpha, > 1")
 
 
 @command("sweep", "solve the two-car racing game over alpha (car_1's factor / car_0's), certify, plot",
@@ -20,7 +20,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from gne_racing_env.racing.sweep import alpha_grid, alpha_sweep, write_sweep
 
-    result = alpha_sweep(args.track, alpha_grid(args.n_alpha, args.alpha_min, args.alpha_max), progress=True)
+    alphas = alpha_grid(args.n_alpha, args.alpha_min, args.alpha_max)
+    check_output_dir(args.out)
+    result = alpha_sweep(args.track, alphas, progress=True)
     paths = write_sweep(result, args.out)
     print("| alpha | status | certified | J car_0 | J car_1 |\n|---:|---|---|---:|---:|")
     for a, s, c in zip(result.alphas, result.solutions, result.certified):
