@@ -66,3 +66,27 @@ def test_help_shows_every_default_and_no_markup():
         for action in sub._actions:
             if action.option_strings and action.dest != "help" and not action.required:
                 assert f"(default: {action.default})" in " ".join(text.split()), (name, action.dest)
+
+
+def test_a_curve_race_starts_before_the_turn():
+    import numpy as np
+
+    from gne_racing_env.racing import make_track
+    from gne_racing_env.racing.scenarios import open_track_start_range, sample_paper_mc
+
+    curve = make_track("curve")  # 3 m straight, then the turn
+    assert open_track_start_range(curve) == (1.75, 3.0) and open_track_start_range(make_track("L")) is None
+    for seed in range(20):
+        start = sample_paper_mc(curve, np.random.default_rng(seed), open_track_start_range(curve))
+        assert 1.75 <= start["car_1"][2] <= 3.0 and 0.0 <= start["car_0"][2] < start["car_1"][2]
+
+
+def test_race_prints_the_alpha_each_agent_played():
+    from types import SimpleNamespace
+
+    from gne_racing_env.commands.race import _played
+
+    meta = SimpleNamespace(alphas=[0.02, 0.08, 0.04])
+    assert _played(("meta", 0.05), meta) == "meta alpha 0.02-0.08 (geometric mean 0.04, picked by the policy)"
+    assert _played(("gne", 0.05), object()) == "gne alpha=0.05"
+    assert _played(("rl", 0.05), object()) == "rl" and _played(("blind", 1.0), object()) == "blind"

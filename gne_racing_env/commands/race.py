@@ -1,6 +1,7 @@
 """``gne-race race`` (one custom race) and ``gne-race demo`` (the README's main job).
 
-Both race ego ``car_0`` against opponent ``car_1`` from a seeded ``paper_mc`` start, print the
+Both race ego ``car_0`` against opponent ``car_1`` from a seeded ``paper_mc`` start (on an open
+track, before its turn: :func:`~gne_racing_env.racing.scenarios.open_track_start_range`), print the
 outcome and solver statistics, and save a GIF of the race with the agents' predicted
 trajectories.
 """
@@ -34,21 +35,21 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``."""
     from gne_racing_env.racing.track import make_track
     from gne_racing_env.study.race import EGO, OPPONENT, make_agent, make_race_env, run_race
-    from gne_racing_env.racing.scenarios import sample_paper_mc
+    from gne_racing_env.racing.scenarios import open_track_start_range, sample_paper_mc
 
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
     if gif is not None:
         check_output_file(gif, "--gif")
     env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
-    start = sample_paper_mc(env.track, np.random.default_rng(seed))
+    start = sample_paper_mc(env.track, np.random.default_rng(seed), open_track_start_range(env.track))
     agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
               for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)
     outcome = "ego WINS" if result.win else "ego loses"
     why = " (crash)" if result.crash else " (off track)" if result.offtrack else ""
-    print(f"track {track}, seed {seed}: ego {ego[0]} alpha={ego[1]:g} vs opponent {opponent[0]} "
-          f"alpha={opponent[1]:g}, {result.steps} steps of {env.dt:g} s")
+    print(f"track {track}, seed {seed}: ego {_played(ego, agents[EGO])} vs opponent "
+          f"{_played(opponent, agents[OPPONENT])}, {result.steps} steps of {env.dt:g} s")
     print(f"{outcome}{why}: gap s_ego - s_opp {result.initial_gap:+.3f} m -> {result.final_gap:+.3f} m")
     for name in (EGO, OPPONENT):
         times = np.array(result.solve_times[name]) * 1e3
@@ -65,6 +66,19 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
         print(f"saved {gif}")
     env.close()
     return 0
+
+
+def _played(spec: tuple, agent) -> str:
+    """``kind`` and the alpha the agent actually played: the given one (``gne``), the range and
+    geometric mean of a policy's picks (``meta``), none for agents without one."""
+    kind, alpha = spec
+    if kind == "gne":
+        return f"gne alpha={alpha:g}"
+    picked = np.asarray(getattr(agent, "alphas", []), dtype=float)
+    if kind == "meta" and picked.size:
+        return (f"meta alpha {picked.min():.3g}-{picked.max():.3g} (geometric mean "
+                f"{float(np.exp(np.mean(np.log(picked)))):.3g}, picked by the policy)")
+    return kind
 
 
 def _run_race(args: argparse.Namespace) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 from .track import Track
 from .vehicle import VehicleParams
 
-__all__ = ["PAPER_MC_V_MAX", "sample_paper_mc", "sample_reliability_start", "grid_start", "SCENARIOS",
+__all__ = ["PAPER_MC_V_MAX", "sample_paper_mc", "open_track_start_range", "sample_reliability_start", "grid_start", "SCENARIOS",
            "start_is_clear"]
 
 #: Top speeds (m/s) of the paper's Monte Carlo: ``car_0`` the trailing faster ego, ``car_1`` the opponent.
@@ -69,18 +69,21 @@ def _sample_until_clear(track, draw):
     raise ValueError(f"no clear start found in {_MAX_RESAMPLES} draws on track {track.name!r}")
 
 
-def sample_paper_mc(track: Track, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def sample_paper_mc(track: Track, rng: np.random.Generator, opponent_s: tuple[float, float] | None = None
+                    ) -> dict[str, np.ndarray]:
     """The paper's randomized Monte Carlo start (RACING.md table), ``H`` the half width.
 
-    Opponent ``car_1``: ``s ~ U[0, L]``, ``v ~ U[1, 2]`` m/s. Ego ``car_0``: ``s`` behind by
+    Opponent ``car_1``: ``s ~ U[0, L]`` (or ``U[opponent_s]``, m), ``v ~ U[1, 2]`` m/s. Ego ``car_0``: ``s`` behind by
     ``U[1.5, 1.75]`` m, ``v`` faster by ``U[0.25, 0.75]`` m/s, ``e_y ~ U[-H/3, H/3]``; the
     opponent's ``e_y`` is the ego's plus ``U[-H/8, H/8]``. Both start aligned (``e_psi = 0``).
     Use with top speeds :data:`PAPER_MC_V_MAX`.
     """
     H = track.half_width
 
+    low, high = (0.0, track.length) if opponent_s is None else map(float, opponent_s)
+
     def draw():
-        s_opp = rng.uniform(0.0, track.length)
+        s_opp = rng.uniform(low, high)
         v_opp = rng.uniform(1.0, 2.0)
         e_y_ego = rng.uniform(-H / 3, H / 3)
         ego = _state(track, v_opp + rng.uniform(0.25, 0.75), s_opp + rng.uniform(-1.75, -1.5), e_y_ego)
@@ -88,6 +91,18 @@ def sample_paper_mc(track: Track, rng: np.random.Generator) -> dict[str, np.ndar
         return {"car_0": ego, "car_1": opp}
 
     return _sample_until_clear(track, draw)
+
+
+def open_track_start_range(track: Track, behind: float = 1.75) -> tuple[float, float] | None:
+    """Where a paper start's opponent goes on an open track so that the race runs through its
+    first turn: ``s`` from ``behind`` (the ego starts on the track) to the turn's entry (or
+    to half the track if it has none); ``None`` on a loop (anywhere)."""
+    if track.closed:
+        return None
+    s = track.sample_s(0.01)
+    curved = np.abs([track.kappa_theta_scalar(x)[0] for x in s]) > 1e-9
+    entry = float(s[np.argmax(curved)]) if curved.any() else track.length / 2
+    return behind, max(behind, entry)
 
 
 def sample_reliability_start(track: Track, rng: np.random.Generator) -> dict[str, np.ndarray]:
