@@ -94,7 +94,9 @@ def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):
     for figure in ("win_rate_by_opponent.png", "meta_alpha_over_time.png"):
         assert (tmp_path / "one" / figure).read_bytes()[:4] == b"\x89PNG"
     assert "| meta |" in (tmp_path / "one" / "table.md").read_text()
-    assert main(["evaluate", "--model", str(model_path), "--workers", "0", "--out", str(tmp_path)]) == 2
+    with pytest.raises(SystemExit) as bad_workers:  # argparse: "argument --workers: must be a positive integer"
+        main(["evaluate", "--model", str(model_path), "--workers", "0", "--out", str(tmp_path)])
+    assert bad_workers.value.code == 2
 
 
 def test_oracle_breaks_win_ties_by_mean_gap(model_path):
