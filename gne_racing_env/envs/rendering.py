@@ -158,24 +158,30 @@ class Renderer:
         return box
 
     def _draw_labels(self, draw, poses, colors, labels) -> None:
-        """Each label above-right of its car (else below-left, below-right, above-left: the first
-        place that covers no car and no earlier label), joined to the car by a line in its colour."""
+        """Each label beside its car, joined to it by a line in the car's colour, at the first of
+        eight places (above-right, below-left, below-right, above-left; near, then farther) that
+        covers no car and no earlier label, else where it covers the least (cars count 10x)."""
         reach = 0.25 * self.scale + 2  # px: a car's half length and then some
-        taken = [(cx - reach, cy - reach, cx + reach, cy + reach)
-                 for cx, cy in (self.to_pixels([x, y]) for x, y, _ in poses)]
-        offset = 1.6 * self.font_px
+        cars = [(cx - reach, cy - reach, cx + reach, cy + reach)
+                for cx, cy in (self.to_pixels([x, y]) for x, y, _ in poses)]
+        placed = []
+        near = 1.6 * self.font_px
+        places = [(right, bottom, k * dx, k * dy) for k in (near, 2.5 * near)
+                  for right, bottom, dx, dy in ((False, True, 1, -1), (True, False, -1, 1),
+                                                (False, False, 1, 1), (True, True, -1, -1))]
         for i, text in enumerate(labels):
             if not text or i >= len(poses):
                 continue
-            color = colors[i % len(colors)]
             cx, cy = self.to_pixels([poses[i][0], poses[i][1]])
-            for right, bottom, dx, dy in ((False, True, offset, -offset), (True, False, -offset, offset),
-                                          (False, False, offset, offset), (True, True, -offset, -offset)):
-                box = self._measure(draw, (cx + dx, cy + dy), text, right, bottom)
-                if not any(_overlap(box, other) for other in taken):
-                    break
+
+            def cost(place):
+                box = self._measure(draw, (cx + place[2], cy + place[3]), text, place[0], place[1])
+                return 10 * sum(_overlap(box, c) for c in cars) + sum(_overlap(box, p) for p in placed)
+
+            right, bottom, dx, dy = min(places, key=cost)  # the first of the cheapest
+            color = colors[i % len(colors)]
             draw.line([(cx, cy), (cx + dx, cy + dy)], fill=color, width=2)
-            taken.append(self._text_box(draw, (cx + dx, cy + dy), text, color, right, bottom))
+            placed.append(self._text_box(draw, (cx + dx, cy + dy), text, color, right, bottom))
 
     def show(self, frame: np.ndarray) -> None:
         """Show a frame in a matplotlib window (the ``human`` render mode)."""
@@ -201,9 +207,9 @@ class Renderer:
             self._window = None
 
 
-def _overlap(a, b) -> bool:
-    """Whether pixel boxes ``(x0, y0, x1, y1)`` overlap."""
-    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+def _overlap(a, b) -> float:
+    """Overlap area (px^2) of pixel boxes ``(x0, y0, x1, y1)``."""
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
 
 
 def save_episode(frames, path, fps: float = 10) -> Path:
