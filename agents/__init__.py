@@ -12,7 +12,8 @@ from .baselines import BestResponseMPC, BlindMPCAgent, IBRAgent, NormalizedAgent
 from .gne_mpc import GNEMPCAgent
 from .meta_alpha import MetaAlphaAgent
 from .opponents import Opponent, OpponentSpec
+from .rl_driver import RLDriverAgent
 
 __all__ = ["BestResponseMPC", "BlindMPCAgent", "CLOSED_LOOP_D_SAFE", "CLOSED_LOOP_GAME", "CLOSED_LOOP_LANE_MARGIN",
            "EGO", "GNEMPCAgent", "IBRAgent", "MetaAlphaAgent", "MPCAgent", "NormalizedAgent", "OPPONENT", "Opponent",
-           "OpponentSpec", "Plan", "SolveStats", "agent_game"]
+           "OpponentSpec", "Plan", "RLDriverAgent", "SolveStats", "agent_game"]

@@ -1,8 +1,9 @@
-"""gne-race: the paper's experiments, races and studies.
+"""gne-race: generalized Nash equilibria of dynamic games with shared constraints, and GNE-MPC
+cars racing in a PettingZoo env.
 
 Every subcommand is a :class:`~gne_racing_env.commands.Command` of :data:`COMMANDS`. User errors
 (``ValueError``/``KeyError``) become a one-line message on stderr and exit status 2, never a
-traceback.
+traceback; output paths are checked (:mod:`gne_racing_env.commands.options`) before any work.
 """
 from __future__ import annotations
 
@@ -12,13 +13,16 @@ import sys
 from .commands import evaluate, examples, montecarlo, race, sweep
 
 COMMANDS = (race.DEMO, race.RACE, montecarlo.COMMAND, sweep.COMMAND, examples.COMMAND, evaluate.COMMAND)
+DESCRIPTION = ("gne-race: generalized Nash equilibria of dynamic games with shared constraints, and GNE-MPC "
+               "cars racing in a PettingZoo env")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gne-race", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="gne-race", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
-        p = sub.add_parser(command.name, help=command.help, description=command.help)
+        p = sub.add_parser(command.name, help=command.help, description=command.help,
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         command.add_arguments(p)
         p.set_defaults(run=command.run)
     return parser

@@ -41,7 +41,8 @@ def installed(tmp_path_factory):
 def test_wheel_ships_the_policy_and_no_train_package(installed):
     wheel, _, _ = installed
     names = zipfile.ZipFile(wheel).namelist()
-    assert "agents/models/alpha_ppo.zip" in names and "agents/models/alpha_ppo.json" in names
+    for model in ("alpha_ppo", "driver_ppo"):
+        assert f"agents/models/{model}.zip" in names and f"agents/models/{model}.json" in names
     assert not [n for n in names if n.startswith("train/")]
     metadata = next(n for n in names if n.endswith("METADATA"))
     assert "License-Expression: MIT" in zipfile.ZipFile(wheel).read(metadata).decode()

@@ -1,6 +1,7 @@
 """``gne-race race`` (one custom race) and ``gne-race demo`` (the README's main job).
 
-Both race ego ``car_0`` against opponent ``car_1`` from a seeded ``paper_mc`` start, print the
+Both race ego ``car_0`` against opponent ``car_1`` from a seeded ``paper_mc`` start (on an open
+track, before its turn: :func:`~gne_racing_env.racing.scenarios.open_track_start_range`), print the
 outcome and solver statistics, and save a GIF of the race with the agents' predicted
 trajectories.
 """
@@ -14,30 +15,24 @@ import numpy as np
 from agents import EGO, OPPONENT
 
 from ..envs.rendering import save_episode
-from ..racing.scenarios import sample_paper_mc
+from ..racing.scenarios import open_track_start_range, sample_paper_mc
 from ..racing.track import make_track
 from ..study.race import AGENT_KINDS, make_agent, make_race_env, run_race
 from . import Command
-
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
+from .options import check_output_file, nonnegative_int, positive_float, positive_int
 
 
 def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> None:
-    parser.add_argument("--seed", type=int, default=0, help="seed of the paper_mc start (default 0)")
-    parser.add_argument("--steps", type=int, default=20 if not demo else 30,
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the paper_mc start")
+    parser.add_argument("--steps", type=positive_int, default=20 if not demo else 30,
                         help="closed-loop steps of 0.1 s")
     parser.add_argument("--gif", type=Path, default=Path("race.gif"), help="where to save the race GIF")
     parser.add_argument("--no-gif", action="store_true", help="do not render or save a GIF")
     if demo:
         return
-    parser.add_argument("--track", default="L", help="track name: L, straight, curve (default L)")
-    parser.add_argument("--ego-alpha", type=_positive, default=0.05, help="ego aggressiveness (default 0.05)")
-    parser.add_argument("--opponent-alpha", type=_positive, default=1.0, help="opponent alpha (default 1)")
+    parser.add_argument("--track", default="L", help="track name: L, straight, curve")
+    parser.add_argument("--ego-alpha", type=positive_float, default=0.05, help="ego aggressiveness")
+    parser.add_argument("--opponent-alpha", type=positive_float, default=1.0, help="opponent alpha")
     parser.add_argument("--ego-agent", choices=AGENT_KINDS, default="gne", help="ego agent type")
     parser.add_argument("--opponent-agent", choices=AGENT_KINDS, default="gne", help="opponent agent type")
 
@@ -46,15 +41,17 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``."""
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
+    if gif is not None:
+        check_output_file(gif, "--gif")
     env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
-    start = sample_paper_mc(env.track, np.random.default_rng(seed))
+    start = sample_paper_mc(env.track, np.random.default_rng(seed), open_track_start_range(env.track))
     agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
               for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)
     outcome = "ego WINS" if result.win else "ego loses"
     why = " (crash)" if result.crash else " (off track)" if result.offtrack else ""
-    print(f"track {track}, seed {seed}: ego {ego[0]} alpha={ego[1]:g} vs opponent {opponent[0]} "
-          f"alpha={opponent[1]:g}, {result.steps} steps of {env.dt:g} s")
+    print(f"track {track}, seed {seed}: ego {_played(ego, agents[EGO])} vs opponent "
+          f"{_played(opponent, agents[OPPONENT])}, {result.steps} steps of {env.dt:g} s")
     print(f"{outcome}{why}: gap s_ego - s_opp {result.initial_gap:+.3f} m -> {result.final_gap:+.3f} m")
     for name in (EGO, OPPONENT):
         times = np.array(result.solve_times[name]) * 1e3
@@ -65,11 +62,23 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
         print("  (solved in CasADi's virtual machine: the game's C version is compiling in the background, "
               "~40 s once per machine; later runs use it)")
     if gif is not None:
-        gif.parent.mkdir(parents=True, exist_ok=True)
         save_episode(result.frames, gif, fps=1.0 / env.dt)
         print(f"saved {gif}")
     env.close()
     return 0
+
+
+def _played(spec: tuple, agent) -> str:
+    """``kind`` and the alpha the agent actually played: the given one (``gne``), the range and
+    geometric mean of a policy's picks (``meta``), none for agents without one."""
+    kind, alpha = spec
+    if kind == "gne":
+        return f"gne alpha={alpha:g}"
+    picked = np.asarray(getattr(agent, "alphas", []), dtype=float)
+    if kind == "meta" and picked.size:
+        return (f"meta alpha {picked.min():.3g}-{picked.max():.3g} (geometric mean "
+                f"{float(np.exp(np.mean(np.log(picked)))):.3g}, picked by the policy)")
+    return kind
 
 
 def _run_race(args: argparse.Namespace) -> int:

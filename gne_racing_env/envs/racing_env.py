@@ -32,17 +32,24 @@ track (its box touches a boundary or its centre lies outside), and on open track
 reached the end (``s >= length``, ``info["finished"]``). Crashed cars stay on the track as
 stopped obstacles; finished cars leave it. **Truncation**: all live cars after ``max_steps``.
 
+**Ending together** (``end_together=True``; default ``False``): the episode of every car ends
+at the first step at which any car is done. The cars that are done are *terminated* (as
+above), the others are *truncated* at that step, and every car's ``info["ended_by"]`` names
+the cars whose termination ended it (``()`` on other steps). ``env.agents`` then holds all
+cars or none, as SuperSuit's ``pettingzoo_env_to_vec_env_v1`` (the PettingZoo -> SB3 route)
+requires; without it a crashed car leaves ``env.agents`` and the others race on.
+
 **Infos** per agent: ``state`` (6-state ``[v, e_psi, s, e_y, X, Y]``, ``s`` unwrapped),
 ``progress`` (m since reset), ``rank`` (1 = furthest ahead in unwrapped ``s``), ``contact``,
 ``contact_with`` (agent names), ``off_track``, ``finished``, ``lap`` (whole laps since reset,
 0 on open tracks). ``env.states`` gives every car's state (agents solving games need them).
 
-**Reset** ``options`` (unknown keys ignored):
+**Reset** ``options`` (other keys are ignored with a ``UserWarning``):
     ``initial_states``: ``{agent: [v, e_psi, s, e_y]`` or a full 6-state``}`` for every car;
         ``X, Y`` of a 6-state must match the Frenet pose within 1 mm.
     ``scenario``: ``"grid"`` (default: deterministic staggered grid), ``"paper_mc"`` (the
-        paper's random Monte Carlo start, two cars; create the env with
-        ``v_max=PAPER_MC_V_MAX``) or ``"reliability"`` (the solver study's random start).
+        paper's random Monte Carlo start, two cars; the env must be created with the paper's
+        top speeds ``v_max=PAPER_MC_V_MAX``, else ``ValueError``) or ``"reliability"`` (the solver study's random start).
     ``allow_contact``: accept a start with cars in contact (default ``False``: ``ValueError``);
         ``info["contact"]`` reports it and the cars terminate at their first step if they
         still touch. Starts off the track, non-finite or with ``v`` outside ``[0, v_max]``
@@ -51,6 +58,8 @@ stopped obstacles; finished cars leave it. **Truncation**: all live cars after `
 from __future__ import annotations
 
 from dataclasses import replace
+
+import warnings
 
 import gymnasium
 import numpy as np
@@ -61,14 +70,18 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from ..checks import positive_int
 from ..racing.contact import ContactModel, bump
-from ..racing.scenarios import SCENARIOS, TWO_CAR_SCENARIOS
+from ..racing.observation import observe
+from ..racing.scenarios import PAPER_MC_V_MAX, SCENARIOS, TWO_CAR_SCENARIOS
 from ..racing.track import make_track
 from ..racing.vehicle import DT, Vehicle, VehicleParams
-from .rendering import CAR_COLORS, Renderer
+from .palette import car_color
+from .rendering import Renderer
 
-__all__ = ["RacingEnv", "parallel_env", "env"]
+__all__ = ["RacingEnv", "parallel_env", "env", "observe", "RESET_OPTIONS"]
 
 _XY_TOL = 1e-3  # m, consistency of a given 6-state's X, Y with its Frenet pose
+#: The keys ``reset(options=...)`` understands (see the module docstring).
+RESET_OPTIONS = ("initial_states", "scenario", "allow_contact")
 
 
 class RacingEnv(ParallelEnv):
@@ -84,6 +97,7 @@ class RacingEnv(ParallelEnv):
         v_max: optional top speed(s) (m/s), a number or one per car, replacing the params'.
         lookahead: distances (m) ahead at which the observation gives the curvature.
         bump: resolve car-car contact by a bump instead of terminating the cars.
+        end_together: end every car's episode when any car is done (module docstring).
         render_width: frame width (px).
     """
 
@@ -92,7 +106,8 @@ class RacingEnv(ParallelEnv):
 
     def __init__(self, track="L", n_cars: int = 2, render_mode: str | None = None, dt: float = DT,
                  substeps: int = 10, max_steps: int = 300, vehicle_params=None, v_max=None,
-                 lookahead=(0.5, 1.0, 2.0), bump: bool = False, render_width: int = 800):
+                 lookahead=(0.5, 1.0, 2.0), bump: bool = False, end_together: bool = False,
+                 render_width: int = 800):
         self.track = make_track(track)
         n = self.n_cars = positive_int("n_cars", n_cars)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -100,6 +115,7 @@ class RacingEnv(ParallelEnv):
         self.render_mode = render_mode
         self.max_steps = positive_int("max_steps", max_steps)
         self.bump = bool(bump)
+        self.end_together = bool(end_together)
         self.params = self._resolve_params(vehicle_params, v_max, n)
         self.lookahead = np.asarray(lookahead, dtype=float).reshape(-1)
         if not np.all(np.isfinite(self.lookahead)):
@@ -139,6 +155,9 @@ class RacingEnv(ParallelEnv):
         self._finished = np.zeros(n, dtype=bool)
         self._steps = 0
         self._plans: dict[int, np.ndarray] = {}
+        self._labels: dict[int, str] = {}
+        self._ego: int | None = None
+        self._caption: tuple[str, ...] = ()
         self._renderer: Renderer | None = None
         self._render_width = render_width
 
@@ -176,6 +195,10 @@ class RacingEnv(ParallelEnv):
         options = options or {}
         if not isinstance(options, dict):
             raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        unknown = sorted(map(str, options.keys() - set(RESET_OPTIONS)))
+        if unknown:
+            warnings.warn(f"reset options {unknown} are not used (known: {', '.join(RESET_OPTIONS)})",
+                          UserWarning, stacklevel=2)
         if "initial_states" in options:
             given = options["initial_states"]
             if not isinstance(given, dict):
@@ -192,6 +215,10 @@ class RacingEnv(ParallelEnv):
                 raise ValueError(f"unknown scenario {name!r}; available: {', '.join(SCENARIOS)}")
             if name in TWO_CAR_SCENARIOS and self.n_cars != 2:
                 raise ValueError(f"scenario {name!r} is defined for 2 cars, the env has {self.n_cars}")
+            if name == "paper_mc" and tuple(self._v_max) != PAPER_MC_V_MAX:
+                raise ValueError(f"scenario 'paper_mc' races at the paper's top speeds {PAPER_MC_V_MAX} m/s, this env's "
+                                 f"are {tuple(self._v_max.tolist())}: create it with v_max=PAPER_MC_V_MAX "
+                                 "(from gne_racing_env.racing)")
             states = SCENARIOS[name](self.track, self.np_random, self.n_cars)
         x = np.array([states[a] for a in self.possible_agents], dtype=float)
         self._check_start(x, bool(options.get("allow_contact", False)))
@@ -202,6 +229,7 @@ class RacingEnv(ParallelEnv):
         self._finished[:] = False
         self._steps = 0
         self._plans = {}
+        self._caption = ()
         self.agents = list(self.possible_agents)
         contacts, off_track = self._detect(range(self.n_cars))
         with_whom = self._contact_lists(contacts)
@@ -296,10 +324,16 @@ class RacingEnv(ParallelEnv):
         with_whom = self._contact_lists(contacts)
 
         agents = self.agents
+        if self.end_together:
+            ended_by = tuple(a for a, i in zip(agents, live) if done[i])
+            truncate = truncate or bool(ended_by)
         observations = self._observations(live)
         terminations = {a: bool(done[i]) for a, i in zip(agents, live)}
         truncations = {a: truncate and not done[i] for a, i in zip(agents, live)}
         infos = {a: self._info(i, with_whom[i], off_track[i]) for a, i in zip(agents, live)}
+        if self.end_together:
+            for info in infos.values():
+                info["ended_by"] = ended_by
         for i in live:  # cars that are done stop; finished ones leave the track
             if done[i]:
                 self._live[i] = False
@@ -357,19 +391,8 @@ class RacingEnv(ParallelEnv):
 
     def _observations(self, live=None) -> dict:
         xs = self._x.tolist()
-        L, closed, pi = self.track.length, self.track.closed, np.pi
-        kappa_at = self.track.kappa_theta_scalar
-        out = {}
-        for i in (range(self.n_cars) if live is None else live):
-            v, e_psi, s, e_y = xs[i][0], xs[i][1], xs[i][2], xs[i][3]
-            row = [v, (e_psi + pi) % (2 * pi) - pi, e_y, s % L if closed else s]
-            for j in self._others_list[i]:
-                other = xs[j]
-                row += [self.track.signed_gap(other[2], s), other[3] - e_y, other[0] - v,
-                        (other[1] - e_psi + pi) % (2 * pi) - pi]
-            row += [kappa_at(s + d)[0] for d in self._lookahead_list]
-            out[self.possible_agents[i]] = np.array(row, dtype=np.float32)
-        return out
+        return {self.possible_agents[i]: observe(self.track, xs, i, self._others_list[i], self._lookahead_list)
+                for i in (range(self.n_cars) if live is None else live)}
 
     def _info(self, i: int, contact_with: tuple, off_track: bool) -> dict:
         s = self._x[:, 2].tolist()
@@ -408,8 +431,29 @@ class RacingEnv(ParallelEnv):
             raise ValueError(f"plan must be a finite (N, 2) array of X, Y, got shape {xy.shape}")
         self._plans[self._index[agent]] = xy
 
+    def set_label(self, agent: str, text: str | None, ego: bool | None = None) -> None:
+        """Label ``agent``'s car in the frames (kept until changed; ``None`` clears); ``ego=True``
+        rings that car in white (one ego: it replaces the previous one), ``False`` unmarks it."""
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        i = self._index[agent]
+        if text is None:
+            self._labels.pop(i, None)
+        else:
+            self._labels[i] = str(text)
+        if ego:
+            self._ego = i
+        elif ego is False and self._ego == i:
+            self._ego = None
+
+    def set_caption(self, *lines: str) -> None:
+        """Text lines drawn under the race time in the top-left corner (until changed or reset)."""
+        self._caption = tuple(str(line) for line in lines)
+
     def render(self):
-        """``rgb_array``: the frame ``(h, w, 3)`` uint8; ``human``: draw it in a window. Plans are used once."""
+        """``rgb_array``: the frame ``(h, w, 3)`` uint8; ``human``: draw it in a window. Plans are
+        used once; labels (:meth:`set_label`) and the caption (:meth:`set_caption`, under the
+        race time ``t``) stay."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
@@ -421,7 +465,10 @@ class RacingEnv(ParallelEnv):
         frame = self._renderer.frame([poses[i] for i in visible],
                                      [(self.params[i].length, self.params[i].width) for i in visible],
                                      plans={visible.index(i): xy for i, xy in self._plans.items() if i in visible},
-                                     colors=[CAR_COLORS[i % len(CAR_COLORS)] for i in visible])
+                                     colors=[car_color(i) for i in visible],
+                                     labels=[self._labels.get(i) for i in visible],
+                                     highlight=[visible.index(i) for i in (self._ego,) if i in visible],
+                                     caption=(f"t = {self._steps * self.dt:.1f} s", *self._caption))
         self._plans = {}
         if self.render_mode == "human":
             self._renderer.show(frame)

@@ -28,7 +28,7 @@ import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent, MetaAlphaAgent
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS, policy_k
-from agents.opponents import OPPONENT_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
+from agents.opponents import ALL_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
 
 from ..checks import positive_float, positive_int
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
@@ -137,7 +137,7 @@ class Evaluator:
 
 def summarize(config: EvalConfig, records: list[dict]) -> dict:
     """The results document (module docstring) from the raced records."""
-    types = sorted({r["opponent"]["kind"] for r in records}, key=OPPONENT_TYPES.index)
+    types = sorted({r["opponent"]["kind"] for r in records}, key=ALL_TYPES.index)
     by_type = {t: [r for r in records if r["opponent"]["kind"] == t] for t in types}
     best = {t: max(config.alphas, key=lambda a: (sum(r[fixed_name(a)]["win"] for r in rows),
                                                  np.mean([r[fixed_name(a)]["final_gap"] for r in rows])))

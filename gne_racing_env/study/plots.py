@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..envs.palette import car_colormap  # noqa: E402
 from ..racing.track import Track  # noqa: E402
 
 WIN, LOSS = "#1a9850", "#d73027"
@@ -121,7 +122,7 @@ def plot_sweep(result, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     norm = LogNorm(result.alphas[0], result.alphas[-1])
-    maps = {"car_0": plt.get_cmap("Blues"), "car_1": plt.get_cmap("Greens")}
+    maps = {car: plt.get_cmap(car_colormap(car)) for car in ("car_0", "car_1")}  # the shared palette
     styles = {"car_0": "-", "car_1": "--"}
 
     def color(car, k):
@@ -150,7 +151,7 @@ def plot_sweep(result, out_dir: str | Path) -> list[Path]:
     ax.set_aspect("equal")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
-    ax.set_title(f"{result.track.name}: predicted trajectories per alpha of car_1 (car_0 solid blue, car_1 dashed green, "
+    ax.set_title(f"{result.track.name}: predicted trajectories per alpha of car_1 (car_0 solid blue, car_1 dashed orange, "
                  f"normalized black)", fontsize=9)
     ax.legend(loc="best", fontsize=8)
     _colorbar(fig, ax, norm, "Greys")

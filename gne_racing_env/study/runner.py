@@ -13,6 +13,7 @@ connects to a running cluster when ``RAY_ADDRESS`` is set, else starts a local o
 """
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -77,7 +78,7 @@ def _on_ray(worker_class, config, jobs: list, workers: int) -> Iterator[dict]:
     started_here = not ray.is_initialized()
     if started_here:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no telemetry from a local cluster
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
     try:
         actor_class = ray.remote(num_cpus=1)(worker_class)
         actors = [actor_class.remote(config) for _ in range(workers)]

@@ -142,7 +142,8 @@ def alpha_sweep(track: Track | str, alphas: np.ndarray | None = None, start: dic
             guess = sol.solution
     for k in reversed(range(len(alphas) - 1)):  # a point no start solved: continue back from its right
         if not solutions[k].converged and solutions[k + 1].converged:
-            solutions[k] = game.solve(start, factors=game.alpha_factors(SWEPT_CAR, alphas[k]), initial_guess=solutions[k + 1].solution)
+            solutions[k] = game.solve(start, factors=game.alpha_factors(SWEPT_CAR, alphas[k]),
+                                      initial_guess=solutions[k + 1].solution)
     certified, gaps = [], []
     for sol in solutions:
         report = game.verify(sol) if sol.converged else None
@@ -151,8 +152,6 @@ def alpha_sweep(track: Track | str, alphas: np.ndarray | None = None, start: dic
     found = jumps([s.solution for s in solutions], JUMP_THRESHOLD)
     return SweepResult(track, game.unwrap(start), alphas, solutions, certified, gaps, found,
                        int(np.argmin(np.abs(np.log(alphas)))), game.dt)
-
-
 def write_sweep(result: SweepResult, out_dir: str | Path) -> list[Path]:
     """Figures (:func:`plot_sweep`) and ``sweep.json`` (:meth:`SweepResult.to_json`) into ``out_dir``."""
     paths = plot_sweep(result, out_dir)
