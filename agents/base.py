@@ -57,7 +57,10 @@ class SolveStats:
     action was used); ``solve_times``: wall seconds of every attempted plan (fallback
     retries included); ``statuses``: how often each step status occurred (``"solved"``,
     ``"fallback_shifted"``, ``"fallback_brake"``, ``"contact"``, ``"off_track"``);
-    ``last_status``: the latest one.
+    ``last_status``: the latest one; ``time_limits``: of the failures, plans stopped by the
+    agent's per-step time budget (status ``"time_limit"``); ``stages``: for every attempted
+    plan, every solver stage it ran (:class:`~gne_racing_env.games.solvers.base.Stage` s, in
+    order, across warm and cold attempts; empty for planners that do not report stages).
     """
 
     solves: int = 0
@@ -65,6 +68,8 @@ class SolveStats:
     solve_times: list[float] = field(default_factory=list)
     statuses: Counter = field(default_factory=Counter)
     last_status: str = "none"
+    time_limits: int = 0
+    stages: list[tuple] = field(default_factory=list)
 
     def record(self, status: str) -> None:
         self.statuses[status] += 1
@@ -73,13 +78,15 @@ class SolveStats:
 
 @dataclass(frozen=True)
 class Plan:
-    """A planner's answer: own ``inputs (N, 2)``, predicted positions ``(N+1, 2)`` per car, status."""
+    """A planner's answer: own ``inputs (N, 2)``, predicted positions ``(N+1, 2)`` per car, status,
+    wall seconds, and the solver stages run (see :attr:`SolveStats.stages`)."""
 
     converged: bool
     status: str
     inputs: np.ndarray
     positions: dict[str, np.ndarray]
     solve_time: float
+    stages: tuple = ()
 
 
 def as_track(track: Track | str) -> Track:
@@ -135,12 +142,14 @@ class MPCAgent(ABC):
         self.stats.solves += 1
         plan = self._plan(x)
         self.stats.solve_times.append(plan.solve_time)
+        self.stats.stages.append(plan.stages)
         if plan.converged:
             self._good, self._age = plan, 0
             self.last_plan = {car: p.copy() for car, p in plan.positions.items()}
             self.stats.record("solved")
             return np.clip(plan.inputs[0], self.car.params.input_low, self.car.params.input_high)
         self.stats.failures += 1
+        self.stats.time_limits += plan.status == "time_limit"
         self._age += 1
         if self._good is not None and self._age < self.game.horizon:
             self.stats.record("fallback_shifted")

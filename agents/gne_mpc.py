@@ -6,15 +6,28 @@ yielding). The agent believes every opponent plays factor 1.
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import numpy as np
 
+from gne_racing_env.games.solvers.base import Stage
 from gne_racing_env.racing.game import RacingGame, RacingSolution
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
 from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, closed_loop_game
+
+
+#: Semismooth-Newton iterations the ``realtime`` planner gives the shifted warm start.
+#: Measured (20 paper_mc races, 2,360 warm solves of the ``mcp`` planner): 90% of the warm
+#: Newton solves that succeed take <= 14 iterations, 99% <= 33; the ones that stall crawl
+#: for a median 45 iterations (36 ms) while collision rows switch on.
+WARM_NEWTON_ITER = 15
+#: The default time budget in steps while the game runs in CasADi's virtual machine.
+VM_BUDGET_FACTOR = 10.0
+#: The agent's planners (see :class:`GNEMPCAgent`).
+PLANNERS = ("realtime", "mcp")
 
 
 class GNEMPCAgent(MPCAgent):
@@ -31,7 +44,19 @@ class GNEMPCAgent(MPCAgent):
         n_cars, vehicle_params, horizon, dt, beta, d_safe: the game (see :class:`RacingGame`;
             ``d_safe`` defaults to :data:`~.base.CLOSED_LOOP_D_SAFE`, not the paper's 0.4 m);
             ``vehicle_params`` is what the agent believes about every car.
-        tol: MCP natural-residual tolerance; time_limit: wall seconds per solve attempt.
+        tol: MCP natural-residual tolerance.
+        time_limit: the per-step time budget (wall seconds), shared by every attempt of one
+            step (warm and cold). A plan that would exceed it stops with status ``"time_limit"``
+            and the agent uses its fallback (counted in ``stats.failures`` and
+            ``stats.time_limits``). Default ``None``: the step ``dt`` (0.1 s: a 10 Hz controller)
+            when the game runs compiled, :data:`VM_BUDGET_FACTOR` steps while it runs in CasADi's
+            virtual machine (about 8x slower: during the background compile or with
+            ``GNE_RACING_JIT=small``). ``math.inf`` makes the races independent of the machine's
+            speed (the Monte Carlo and evaluation studies). The cold start's NLP (IPOPT, median
+            ~15 ms) is not interruptible: the budget is checked before it starts.
+        planner: ``"realtime"`` (default, see :meth:`_plan`) or ``"mcp"`` (the MCP portfolio
+            from the shifted solution, then a cold start: the general path and the baseline
+            of ``benchmarks/closed_loop_bench.py``).
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
             ignored); agents of one configuration can share it (solves are sequential).
     """
@@ -39,12 +64,16 @@ class GNEMPCAgent(MPCAgent):
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
                  dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, tol: float = 1e-6,
-                 time_limit: float = 0.5, game: RacingGame | None = None):
+                 time_limit: float | None = None, game: RacingGame | None = None, planner: str = "realtime"):
         if game is None:
             game = closed_loop_game(track, n_cars, vehicle_params, horizon, dt, beta, d_safe)
         super().__init__(agent_id, game)
         self.alpha = alpha
-        self.tol, self.time_limit = float(tol), float(time_limit)
+        if planner not in PLANNERS:
+            raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
+        if time_limit is not None and not time_limit > 0:
+            raise ValueError(f"time_limit must be > 0 seconds or None, got {time_limit!r}")
+        self.tol, self.time_limit, self.planner = float(tol), time_limit, planner
         self.last_solution: RacingSolution | None = None
 
     @property
@@ -60,22 +89,55 @@ class GNEMPCAgent(MPCAgent):
         self._alpha = value
         self.factors = {car: (value if car == self.agent_id else 1.0) for car in self.game.players}
 
+    def budget(self) -> float:
+        """This step's time budget in seconds (see ``time_limit``)."""
+        if self.time_limit is not None:
+            return float(self.time_limit)
+        return self.game.dt * (1.0 if self.game.mcp.compiled else VM_BUDGET_FACTOR)
+
     def _forget(self) -> None:
         self.last_solution = None
 
     def _plan(self, x) -> Plan:
-        spent, sol = 0.0, None
+        begin = time.perf_counter()
+        shifted = None
         if self.last_solution is not None and self.last_solution.converged:
-            sol = self._solve(x, self.game.shift(self.last_solution, x))
-            spent += sol.solve_time
-        if sol is None or not sol.converged:
-            sol = self._solve(x, None)
-            spent += sol.solve_time
+            shifted = self.game.shift(self.last_solution, x)
+        plan = self._plan_realtime if self.planner == "realtime" else self._plan_mcp
+        sol, stages = plan(x, shifted, begin + self.budget())
         if sol.converged:
             self.last_solution = sol
         return Plan(sol.converged, sol.status, sol.inputs[self.agent_id],
-                    {car: sol.positions(car) for car in self.game.players}, spent)
+                    {car: sol.positions(car) for car in self.game.players}, time.perf_counter() - begin,
+                    tuple(stages))
 
-    def _solve(self, x, guess) -> RacingSolution:
+    def _plan_mcp(self, x, shifted, deadline: float):
+        """The MCP portfolio (``method="auto"``) from the shifted solution, then a cold start."""
+        sol, stages = None, []
+        if shifted is not None:
+            sol = self._solve(x, shifted, deadline)
+            stages += sol.stages
+        if sol is None or (not sol.converged and time.perf_counter() < deadline):
+            sol = self._solve(x, None, deadline)
+            stages += sol.stages
+        return sol, stages
+
+    def _plan_realtime(self, x, shifted, deadline: float):
+        """Semismooth Newton from the shifted solution for at most :data:`WARM_NEWTON_ITER`
+        iterations; if that fails, the weighted-potential NLP (:meth:`RacingGame.cold_start`)
+        started from the shifted primal, polished by the MCP portfolio; all within the budget."""
+        sol, stages = None, []
+        if shifted is not None:
+            sol = self._solve(x, shifted, deadline, method="semismooth_newton", max_iter=WARM_NEWTON_ITER)
+            stages += sol.stages
+        if sol is None or (not sol.converged and time.perf_counter() < deadline):
+            start = time.perf_counter()
+            guess = self.game.cold_start(x, self.factors, primal=shifted)
+            stages.append(Stage("potential_nlp", "start", 0, np.inf, time.perf_counter() - start))
+            sol = self._solve(x, guess, deadline)
+            stages += sol.stages
+        return sol, stages
+
+    def _solve(self, x, guess, deadline: float, **options) -> RacingSolution:
         return self.game.solve(x, factors=self.factors, initial_guess=guess, tol=self.tol,
-                               time_limit=self.time_limit)
+                               time_limit=max(deadline - time.perf_counter(), 1e-6), **options)

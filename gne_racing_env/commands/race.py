@@ -1,6 +1,7 @@
 """``gne-race race`` (one custom race) and ``gne-race demo`` (the README's main job).
 
-Both race ego ``car_0`` against opponent ``car_1`` from a seeded ``paper_mc`` start, print the
+Both race ego ``car_0`` against opponent ``car_1`` (``race --cars 3|4``: against two or three
+GNE-MPC opponents) from a seeded ``paper_mc`` start, print the
 outcome and solver statistics, and save a GIF of the race with the agents' predicted
 trajectories.
 """
@@ -36,27 +37,44 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
     parser.add_argument("--opponent-alpha", type=_positive, default=1.0, help="opponent alpha (default 1)")
     parser.add_argument("--ego-agent", choices=AGENT_KINDS, default="gne", help="ego agent type")
     parser.add_argument("--opponent-agent", choices=AGENT_KINDS, default="gne", help="opponent agent type")
+    parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
+                        help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
+                             "opponent (GNE-MPC only)")
 
 
-def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None) -> int:
-    """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``."""
+def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None,
+                   cars: int = 2) -> int:
+    """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``;
+    ``cars``: 2, or 3-4 GNE-MPC cars (every car after ``car_0`` plays ``opponent``), from
+    :func:`~gne_racing_env.racing.scenarios.sample_paper_mc_cars`."""
+    from gne_racing_env.envs.racing_env import parallel_env
+    from gne_racing_env.racing.scenarios import EXTRA_V_MAX, PAPER_MC_V_MAX, sample_paper_mc_cars
     from gne_racing_env.racing.track import make_track
-    from gne_racing_env.study.race import EGO, OPPONENT, make_agent, make_race_env, run_race
-    from gne_racing_env.racing.scenarios import sample_paper_mc
+    from gne_racing_env.study.race import EGO, make_agent, run_race
 
     if steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
-    env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
-    start = sample_paper_mc(env.track, np.random.default_rng(seed))
-    agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
-              for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
+    if cars > 2 and (ego[0], opponent[0]) != ("gne", "gne"):
+        raise ValueError(f"--cars {cars} races GNE-MPC agents only (--ego-agent gne --opponent-agent gne)")
+    env = parallel_env(track=make_track(track), n_cars=cars, v_max=PAPER_MC_V_MAX + (EXTRA_V_MAX,) * (cars - 2),
+                       render_mode="rgb_array" if gif else None, max_steps=steps)
+    start = sample_paper_mc_cars(env.track, np.random.default_rng(seed), cars)
+    if cars == 2:
+        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
+                  for name, (kind, alpha) in ((EGO, ego), ("car_1", opponent))}
+    else:
+        from agents import GNEMPCAgent
+
+        first = GNEMPCAgent(EGO, track=env.track, alpha=ego[1], n_cars=cars, vehicle_params=env.params)
+        agents = {EGO: first, **{name: GNEMPCAgent(name, alpha=opponent[1], game=first.game)
+                                 for name in env.possible_agents[1:]}}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)
     outcome = "ego WINS" if result.win else "ego loses"
     why = " (crash)" if result.crash else " (off track)" if result.offtrack else ""
-    print(f"track {track}, seed {seed}: ego {ego[0]} alpha={ego[1]:g} vs opponent {opponent[0]} "
+    print(f"track {track}, seed {seed}: ego {ego[0]} alpha={ego[1]:g} vs {cars - 1} opponent(s) {opponent[0]} "
           f"alpha={opponent[1]:g}, {result.steps} steps of {env.dt:g} s")
     print(f"{outcome}{why}: gap s_ego - s_opp {result.initial_gap:+.3f} m -> {result.final_gap:+.3f} m")
-    for name in (EGO, OPPONENT):
+    for name in agents:
         times = np.array(result.solve_times[name]) * 1e3
         if times.size:
             print(f"  {name}: {result.solves[name]} solves, {result.failures[name]} failures, solve time "
@@ -76,7 +94,7 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
 
 def _run_race(args: argparse.Namespace) -> int:
     return race_from_args(args.track, (args.ego_agent, args.ego_alpha), (args.opponent_agent, args.opponent_alpha),
-                          args.seed, args.steps, None if args.no_gif else args.gif)
+                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars)
 
 
 def _run_demo(args: argparse.Namespace) -> int:

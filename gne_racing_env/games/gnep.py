@@ -58,6 +58,7 @@ class Solution:
     iterations: int
     solve_time: float
     method: str
+    stages: tuple = ()
 
 
 @dataclass
@@ -217,19 +218,20 @@ class GNEP:
     # ----------------------------------------------------------------- solving
     def solve(self, factors: FactorSpec | None = None, params: Mapping | None = None,
               initial_guess=None, *, method: str = "auto", tol: float = 1e-8,
-              max_iter: int | None = None, time_limit: float | None = None) -> Solution:
+              max_iter: int | None = None, time_limit: float | None = None, **options) -> Solution:
         """Solve for the GNE with the given factors (default all ones: normalized).
 
         ``initial_guess``: ``None`` (cold start: x = 0 clipped into its bounds, mu = 0,
         lambda = sigma = ``COLD_DUAL``), a previous :class:`Solution` of this game (primal and
         dual warm start), or a dict ``{player: array}`` (primal start; other players and the
-        duals as in a cold start). A failed solve is reported through ``converged``/``status``,
-        never raised; bad input raises ``ValueError``/``KeyError``.
+        duals as in a cold start). Further ``options`` go to :func:`~.solvers.solve_mcp` (e.g.
+        ``newton_stage_iter`` for ``method="auto"``). A failed solve is reported through
+        ``converged``/``status``, never raised; bad input raises ``ValueError``/``KeyError``.
         """
         c = self.compiled()
         theta, fac, par = self._theta(factors, params)
         z0, warm = self._initial_point(initial_guess)
-        options = {"tol": tol}
+        options = {**options, "tol": tol}
         if max_iter is not None:
             options["max_iter"] = max_iter
         if time_limit is not None:
@@ -439,7 +441,7 @@ class GNEP:
             inequality_multipliers={n: z[sl["lam"][i]].copy() for i, n in enumerate(names)},
             factors=fac, params=par, converged=bool(res.converged), status=str(res.status),
             residual=float(res.residual), iterations=int(res.iterations),
-            solve_time=float(res.solve_time), method=str(res.method))
+            solve_time=float(res.solve_time), method=str(res.method), stages=tuple(res.stages))
 
 
 def _positive_int(n, what: str) -> int:

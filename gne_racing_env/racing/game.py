@@ -33,6 +33,7 @@ import numpy as np
 
 from ..games import GNEP, Solution, alpha_factors, factor_matrix
 from ..games.gnep import COLD_DUAL
+from ..games.solvers.base import Stage
 from .horizon import LANE_ROWS, S, STAGE_SIZE, CarHorizon
 from .track import Track
 from .vehicle import VehicleParams
@@ -78,6 +79,13 @@ class RacingSolution:
     @property
     def iterations(self) -> int:
         return self.solution.iterations
+
+    @property
+    def stages(self) -> tuple:
+        """Every stage of the solve (:class:`~gne_racing_env.games.solvers.base.Stage` s): the cold
+        start's NLP (``"potential_nlp"``) when there was one, then the MCP solver's stages."""
+        start = (Stage("potential_nlp", "start", 0, np.inf, self.start_time),) if self.start_time else ()
+        return start + tuple(self.solution.stages)
 
     def positions(self, car: str) -> np.ndarray:
         """Predicted global positions ``(N+1, 2)`` (m) of ``car``."""
@@ -206,7 +214,7 @@ class RacingGame:
                            {name: np.full(car.horizon * LANE_ROWS, COLD_DUAL) for name, car in self.cars.items()},
                            np.full(self.gnep.n_shared, COLD_DUAL))
 
-    def cold_start(self, states, factors=None) -> Solution:
+    def cold_start(self, states, factors=None, primal: Solution | None = None) -> Solution:
         """A start for :meth:`solve` when no previous solution exists: the weighted-potential point.
 
         The game is a weighted potential game: ``J_i = phi_i(x^i) + (terms without x^i)`` with
@@ -217,19 +225,21 @@ class RacingGame:
         and the common ``sigma`` equal to the NLP's collision multipliers. So that NLP (IPOPT,
         from the lane-keeping rollouts) yields a primal-dual point at or next to an equilibrium
         of exactly these factors, and the MCP solver only polishes it. Falls back to
-        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails.
+        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails. ``primal``: where
+        IPOPT starts (e.g. :meth:`shift` of the previous solution; default the lane-keeping
+        rollouts).
         """
         x0 = self.unwrap(states)
-        lane = self.lane_keeping_start(x0)
         a = factor_matrix(factors, self.players, self.gnep.n_shared)
         if not np.allclose(a, a[:, :1]):
-            return lane
+            return self.lane_keeping_start(x0)
         nlp = self._potential_nlp()
         p = np.concatenate([x0[name] for name in self.players] + [a[:, 0]])
-        r = nlp["solver"](x0=np.concatenate([lane.x[name] for name in self.players]), p=p, lbx=nlp["lbx"],
+        start = self.lane_keeping_start(x0) if primal is None else primal
+        r = nlp["solver"](x0=np.concatenate([start.x[name] for name in self.players]), p=p, lbx=nlp["lbx"],
                           ubx=nlp["ubx"], lbg=nlp["lbg"], ubg=nlp["ubg"])
         if not nlp["solver"].stats()["success"]:
-            return lane
+            return self.lane_keeping_start(x0)
         x, lam = np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1)
         sizes = [car.size for car in self.cars.values()]
         eq = [car.horizon * _ROWS_PER_STEP for car in self.cars.values()]
@@ -298,13 +308,14 @@ class RacingGame:
     # ------------------------------------------------------------------ solving
     def solve(self, states, *, alpha: float | None = None, factors=None, initial_guess: Solution | None = None,
               method: str = "auto", tol: float = 1e-6, max_iter: int | None = None,
-              time_limit: float | None = None) -> RacingSolution:
+              time_limit: float | None = None, **options) -> RacingSolution:
         """Solve the game from the cars' current ``states``.
 
         Give either ``alpha`` (two cars, see :meth:`factors`) or ``factors`` (a GNEP factor
         specification; default normalized). ``initial_guess``: a :class:`Solution` from
         :meth:`cold_start` (default) or :meth:`shift`, or a previous ``RacingSolution``'s
         ``solution`` (continuation in the factors). ``tol``: MCP natural residual (inf-norm).
+        Further ``options`` go to the MCP solver (:meth:`GNEP.solve`).
         A failed solve comes back with ``converged=False`` and a ``status``.
         """
         if alpha is not None and factors is not None:
@@ -312,12 +323,14 @@ class RacingGame:
         if alpha is not None:
             factors = self.factors(alpha)
         x0 = self.unwrap(states)
-        start = time.perf_counter()
-        guess = self.cold_start(x0, factors) if initial_guess is None else initial_guess
-        start_time = time.perf_counter() - start
+        start_time, guess = 0.0, initial_guess
+        if guess is None:
+            start = time.perf_counter()
+            guess = self.cold_start(x0, factors)
+            start_time = time.perf_counter() - start
         params = {f"x0_{name}": x0[name] for name in self.players}
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
-                              max_iter=max_iter, time_limit=time_limit)
+                              max_iter=max_iter, time_limit=time_limit, **options)
         return self.result(sol, start_time)
 
     def result(self, sol: Solution, start_time: float = 0.0) -> RacingSolution:

@@ -14,7 +14,7 @@ import numpy as np
 from .track import Track
 from .vehicle import VehicleParams
 
-__all__ = ["PAPER_MC_V_MAX", "sample_paper_mc", "sample_reliability_start", "grid_start", "SCENARIOS",
+__all__ = ["PAPER_MC_V_MAX", "EXTRA_V_MAX", "sample_paper_mc", "sample_paper_mc_cars", "sample_reliability_start", "grid_start", "SCENARIOS",
            "start_is_clear"]
 
 #: Top speeds (m/s) of the paper's Monte Carlo: ``car_0`` the trailing faster ego, ``car_1`` the opponent.
@@ -86,6 +86,35 @@ def sample_paper_mc(track: Track, rng: np.random.Generator) -> dict[str, np.ndar
         ego = _state(track, v_opp + rng.uniform(0.25, 0.75), s_opp + rng.uniform(-1.75, -1.5), e_y_ego)
         opp = _state(track, v_opp, s_opp, e_y_ego + rng.uniform(-H / 8, H / 8))
         return {"car_0": ego, "car_1": opp}
+
+    return _sample_until_clear(track, draw)
+
+
+#: Top speed (m/s) of every car after the first two in :func:`sample_paper_mc_cars`.
+EXTRA_V_MAX = 2.85
+
+
+def sample_paper_mc_cars(track: Track, rng: np.random.Generator, n_cars: int) -> dict[str, np.ndarray]:
+    """:func:`sample_paper_mc` for ``car_0, car_1``, extended to ``n_cars`` by cars behind.
+
+    Car ``i >= 2`` starts ``U[0.5, 0.8]`` m behind car ``i-1`` at ``v ~ U[1, 2]`` m/s, aligned,
+    ``e_y = +-H/3`` (alternating, ``+`` for even ``i``) plus ``U[-H/8, H/8]``; resampled
+    (all cars) while any bodies touch. Top speeds: :data:`PAPER_MC_V_MAX`, then
+    :data:`EXTRA_V_MAX` for each further car. For ``n_cars = 2`` the draws are
+    :func:`sample_paper_mc`'s.
+    """
+    if n_cars == 2:
+        return sample_paper_mc(track, rng)
+    H = track.half_width
+
+    def draw():
+        states = dict(sample_paper_mc(track, rng))
+        for i in range(2, n_cars):
+            prev = states[f"car_{i - 1}"]
+            side = H / 3 if i % 2 == 0 else -H / 3
+            states[f"car_{i}"] = _state(track, rng.uniform(1.0, 2.0), prev[2] - rng.uniform(0.5, 0.8),
+                                        side + rng.uniform(-H / 8, H / 8))
+        return states
 
     return _sample_until_clear(track, draw)
 

@@ -36,7 +36,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from .base import Limits, MCPResult, check_bounds, check_point
+from .base import Limits, MCPResult, Stage, check_bounds, check_point
 from .interior_point import interior_point
 from .semismooth_newton import semismooth_newton
 
@@ -81,40 +81,51 @@ def solve_mcp(
     lb, ub = check_bounds(lb, ub, z0.size)
     limits = Limits(max_iter, time_limit)
     common = dict(tol=tol, limits=limits)
-    if method == "interior_point":
-        return interior_point(fun, jac, lb, ub, z0, warm_start=warm_start, **common, **options)
-    if method == "semismooth_newton":
-        return semismooth_newton(fun, jac, lb, ub, z0, **common, **options)
+    if method != "auto":
+        solver = interior_point if method == "interior_point" else semismooth_newton
+        extra = {"warm_start": warm_start} if method == "interior_point" else {}
+        res = solver(fun, jac, lb, ub, z0, **extra, **common, **options)
+        res.stages = (Stage(res.method, res.status, res.iterations, res.residual, res.solve_time),)
+        return res
     ip_opts = {k[3:]: v for k, v in options.items() if k.startswith("ip_")}
     nt_opts = {k[7:]: v for k, v in options.items() if k.startswith("newton_")}
     unknown = set(options) - {"ip_" + k for k in ip_opts} - {"newton_" + k for k in nt_opts}
     if unknown:
         raise ValueError(f"unknown options for method='auto': {sorted(unknown)} (prefix with ip_ or newton_)")
     tried: list[MCPResult] = []
+    record: list[Stage] = []
+
+    def ran(res: MCPResult, begin: float) -> MCPResult:
+        record.append(Stage(res.method, res.status, res.iterations, res.residual, limits.elapsed() - begin))
+        return res
 
     def finish(res: MCPResult) -> MCPResult:
         res.method = "auto/" + res.method
         res.iterations = limits.used
         res.solve_time = limits.elapsed()
+        res.stages = tuple(record)
         return res
 
     def out_of_budget(res: MCPResult) -> bool:
         return res.status in ("time_limit", "max_iterations")
 
     def newton(start: np.ndarray, variant: dict) -> MCPResult:
-        return semismooth_newton(fun, jac, lb, ub, start, **common, **{**variant, **nt_opts})
+        begin = limits.elapsed()
+        return ran(semismooth_newton(fun, jac, lb, ub, start, **common, **{**variant, **nt_opts}), begin)
 
     def interior_then_polish(start: np.ndarray, variant: dict) -> MCPResult:
         """Interior point to ``polish_tol``, Newton polish to ``tol``, else the interior point on."""
         opts = {**variant, **ip_opts}
-        ip = interior_point(fun, jac, lb, ub, start, tol=max(tol, polish_tol), limits=limits, **opts)
+        begin = limits.elapsed()
+        ip = ran(interior_point(fun, jac, lb, ub, start, tol=max(tol, polish_tol), limits=limits, **opts), begin)
         if not ip.converged or ip.residual <= tol:
             return ip
         polish = newton(ip.z, {})
         if polish.converged or out_of_budget(polish):
             return polish
-        return interior_point(fun, jac, lb, ub, ip.z, warm_start=True, **common,
-                              **{**opts, "eps0": max(tol, 1e-3 * polish_tol)})
+        begin = limits.elapsed()
+        return ran(interior_point(fun, jac, lb, ub, ip.z, warm_start=True, **common,
+                                  **{**opts, "eps0": max(tol, 1e-3 * polish_tol)}), begin)
 
     if first not in ("interior_point", "newton"):
         raise ValueError(f"first must be 'interior_point' or 'newton', got {first!r}")

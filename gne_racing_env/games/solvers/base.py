@@ -26,7 +26,8 @@ class MCPResult:
     problems a poor start can produce it too, so it is not a proof),
     ``"nonfinite"`` (F returned NaN/inf where it had to be evaluated).
     ``residual`` is the natural residual ``||z - clip(z - F(z), lb, ub)||_inf`` at ``z``;
-    ``solve_time`` is wall time in seconds.
+    ``solve_time`` is wall time in seconds. ``stages``: every stage a combined method
+    (``solve_mcp(method="auto")``) ran, in order, as :class:`Stage` s (empty for a single method).
     """
 
     z: np.ndarray
@@ -37,6 +38,19 @@ class MCPResult:
     solve_time: float
     method: str
     message: str = ""
+    stages: tuple = ()
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of a combined solve: ``method``, its ``status``, Newton ``iterations``,
+    natural ``residual`` reached and wall ``seconds``."""
+
+    method: str
+    status: str
+    iterations: int
+    residual: float
+    seconds: float
 
 
 def natural_residual(z: np.ndarray, F: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> float:

@@ -1,0 +1,75 @@
+"""The real-time GNE-MPC planner: per-step time budget, same equilibria as the MCP portfolio, N cars.
+
+Performance lives in ``benchmarks/closed_loop_bench.py``; these tests check values only.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from agents import GNEMPCAgent, gne_mpc
+from gne_racing_env.commands.race import race_from_args
+from gne_racing_env.racing.scenarios import sample_paper_mc, sample_paper_mc_cars, start_is_clear
+from gne_racing_env.study.race import make_race_env
+from gne_racing_env.racing.track import make_track
+
+
+@pytest.fixture(scope="module")
+def game():
+    return GNEMPCAgent("car_0", track="L").game
+
+
+def test_time_budget_ends_in_time_limit_and_the_fallback(game):
+    start = sample_paper_mc(game.track, np.random.default_rng(3))
+    agent = GNEMPCAgent("car_0", alpha=0.05, game=game, time_limit=1e-5)
+    u = agent.act(start)
+    assert agent.stats.solves == 1 and agent.stats.failures == 1 and agent.stats.time_limits == 1
+    assert agent.stats.last_status == "fallback_brake"
+    assert agent.stats.stages[-1][-1].status == "time_limit"  # every stage is reported, the last one stopped
+    assert u[0] == pytest.approx(game.vehicle_params[0].a_min)
+    generous = GNEMPCAgent("car_0", alpha=0.05, game=game, time_limit=math.inf)
+    generous.act(start)
+    assert generous.stats.failures == 0 and generous.stats.time_limits == 0
+
+
+@pytest.mark.parametrize("warm_newton_iter", [gne_mpc.WARM_NEWTON_ITER, 1])
+def test_realtime_plans_are_certified_equilibria_of_the_reference_planner(warm_newton_iter, monkeypatch):
+    """Closed loop with the real-time planner; at every step the MCP portfolio (the reference
+    planner) from the same shifted solution finds the same equilibrium, and it certifies.
+    With one Newton iteration every warm step goes through the potential-NLP restart."""
+    monkeypatch.setattr(gne_mpc, "WARM_NEWTON_ITER", warm_newton_iter)
+    env = make_race_env("L", steps=6)
+    start = sample_paper_mc(env.track, np.random.default_rng(11))
+    agent = GNEMPCAgent("car_0", track=env.track, alpha=0.05, vehicle_params=env.params, time_limit=math.inf)
+    reference = GNEMPCAgent("car_0", alpha=0.05, game=agent.game, time_limit=math.inf, planner="mcp")
+    opponent = GNEMPCAgent("car_1", alpha=1.0, game=agent.game, time_limit=math.inf)
+    env.reset(options={"initial_states": start})
+    for step in range(6):
+        states = env.states
+        previous = agent.last_solution
+        u = agent.act(states)
+        assert agent.stats.last_status == "solved"
+        restarted = any(s.method == "potential_nlp" for s in agent.stats.stages[-1])
+        assert restarted == (step == 0 or warm_newton_iter == 1)
+        sol = agent.last_solution
+        assert sol.residual <= agent.tol
+        assert agent.game.verify(sol, tol=1e-5).is_equilibrium
+        reference.last_solution = previous
+        reference.act(states)
+        for car in agent.game.players:
+            np.testing.assert_allclose(sol.inputs[car], reference.last_solution.inputs[car], atol=1e-4)
+        env.step({"car_0": u, "car_1": opponent.act(states)})
+
+
+@pytest.mark.parametrize("n_cars", [3])
+def test_n_car_starts_and_race_solve_and_certify(n_cars, tmp_path):
+    track = make_track("L")
+    start = sample_paper_mc_cars(track, np.random.default_rng(0), n_cars)
+    assert sorted(start) == [f"car_{i}" for i in range(n_cars)] and start_is_clear(track, start)
+    assert sample_paper_mc_cars(track, np.random.default_rng(0), 2).keys() == {"car_0", "car_1"}
+    agent = GNEMPCAgent("car_0", track=track, alpha=0.05, n_cars=n_cars, time_limit=math.inf)
+    agent.act(start)
+    assert agent.stats.last_status == "solved"
+    report = agent.game.verify(agent.last_solution, tol=1e-5)
+    assert report.is_equilibrium and report.kkt_residual <= agent.tol
+    assert race_from_args("L", ("gne", 0.05), ("gne", 1.0), seed=0, steps=2, gif=None, cars=n_cars) == 0
