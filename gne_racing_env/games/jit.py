@@ -154,8 +154,9 @@ class BackgroundCompile:
 #: above, the one-time compile grows past a few seconds (~0.25 ms per instruction at ``-O1``).
 JIT_INSTRUCTIONS = (2_000, 25_000)
 #: Up to this many instructions ``jit=None`` compiles in the background instead (the two-car
-#: racing game, ~140k: ~40 s and ~1.4 GB once per machine, then an 8x faster Jacobian).
-JIT_BACKGROUND_MAX = 200_000
+#: racing game, ~140k: ~40 s and ~1.4 GB once per machine, then an 8x faster Jacobian; the
+#: three- and four-car games, ~230k and ~330k, so that N-car closed loops run compiled too).
+JIT_BACKGROUND_MAX = 400_000
 #: ``GNE_RACING_JIT``: ``auto`` (default, the policy above), ``small`` (never in the
 #: background: large problems stay in CasADi's virtual machine) or ``off`` (never compile).
 JIT_MODES = ("auto", "small", "off")
