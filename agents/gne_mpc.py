@@ -11,7 +11,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gne_racing_env.games.solvers.base import Stage
 from gne_racing_env.racing.game import RacingGame, RacingSolution
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
@@ -19,11 +18,6 @@ from gne_racing_env.racing.vehicle import VehicleParams
 from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, closed_loop_game
 
 
-#: Semismooth-Newton iterations the ``realtime`` planner gives the shifted warm start.
-#: Measured (20 paper_mc races, 2,360 warm solves of the ``mcp`` planner): 90% of the warm
-#: Newton solves that succeed take <= 14 iterations, 99% <= 33; the ones that stall crawl
-#: for a median 45 iterations (36 ms) while collision rows switch on.
-WARM_NEWTON_ITER = 15
 #: The default time budget in steps while the game runs in CasADi's virtual machine.
 VM_BUDGET_FACTOR = 10.0
 #: The agent's planners (see :class:`GNEMPCAgent`).
@@ -74,6 +68,8 @@ class GNEMPCAgent(MPCAgent):
         if time_limit is not None and not time_limit > 0:
             raise ValueError(f"time_limit must be > 0 seconds or None, got {time_limit!r}")
         self.tol, self.time_limit, self.planner = float(tol), time_limit, planner
+        if game.mcp.compiled or game.mcp.compiling:  # a real-time budget: no timed step builds a solver
+            game.prepare()
         self.last_solution: RacingSolution | None = None
 
     @property
@@ -99,45 +95,30 @@ class GNEMPCAgent(MPCAgent):
         self.last_solution = None
 
     def _plan(self, x) -> Plan:
+        """Warm solve from the previous solution shifted by a step (``realtime``:
+        :meth:`RacingGame.warm_solve`; ``mcp``: the MCP portfolio), then, at a race's first
+        step, after a failed step, or when the warm solve failed with time left, a cold start
+        (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
+        portfolio); every attempt within this step's :meth:`budget`."""
         begin = time.perf_counter()
-        shifted = None
+        deadline, sol, stages = begin + self.budget(), None, []
         if self.last_solution is not None and self.last_solution.converged:
             shifted = self.game.shift(self.last_solution, x)
-        plan = self._plan_realtime if self.planner == "realtime" else self._plan_mcp
-        sol, stages = plan(x, shifted, begin + self.budget())
+            if self.planner == "realtime":
+                sol = self.game.warm_solve(x, shifted, factors=self.factors, tol=self.tol,
+                                           time_limit=max(deadline - time.perf_counter(), 1e-6))
+            else:
+                sol = self._solve(x, shifted, deadline)
+            stages += sol.stages
+        if sol is None or (not sol.converged and time.perf_counter() < deadline):
+            sol = self._solve(x, None, deadline)
+            stages += sol.stages
         if sol.converged:
             self.last_solution = sol
         return Plan(sol.converged, sol.status, sol.inputs[self.agent_id],
                     {car: sol.positions(car) for car in self.game.players}, time.perf_counter() - begin,
                     tuple(stages))
 
-    def _plan_mcp(self, x, shifted, deadline: float):
-        """The MCP portfolio (``method="auto"``) from the shifted solution, then a cold start."""
-        sol, stages = None, []
-        if shifted is not None:
-            sol = self._solve(x, shifted, deadline)
-            stages += sol.stages
-        if sol is None or (not sol.converged and time.perf_counter() < deadline):
-            sol = self._solve(x, None, deadline)
-            stages += sol.stages
-        return sol, stages
-
-    def _plan_realtime(self, x, shifted, deadline: float):
-        """Semismooth Newton from the shifted solution for at most :data:`WARM_NEWTON_ITER`
-        iterations; if that fails, the weighted-potential NLP (:meth:`RacingGame.cold_start`)
-        started from the shifted primal, polished by the MCP portfolio; all within the budget."""
-        sol, stages = None, []
-        if shifted is not None:
-            sol = self._solve(x, shifted, deadline, method="semismooth_newton", max_iter=WARM_NEWTON_ITER)
-            stages += sol.stages
-        if sol is None or (not sol.converged and time.perf_counter() < deadline):
-            start = time.perf_counter()
-            guess = self.game.cold_start(x, self.factors, primal=shifted)
-            stages.append(Stage("potential_nlp", "start", 0, np.inf, time.perf_counter() - start))
-            sol = self._solve(x, guess, deadline)
-            stages += sol.stages
-        return sol, stages
-
-    def _solve(self, x, guess, deadline: float, **options) -> RacingSolution:
+    def _solve(self, x, guess, deadline: float) -> RacingSolution:
         return self.game.solve(x, factors=self.factors, initial_guess=guess, tol=self.tol,
-                               time_limit=max(deadline - time.perf_counter(), 1e-6), **options)
+                               time_limit=max(deadline - time.perf_counter(), 1e-6))

@@ -56,7 +56,7 @@ def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float)
     env = parallel_env(track=track, n_cars=n_cars, v_max=v_max, max_steps=steps)
     first = GNEMPCAgent("car_0", track=track, n_cars=n_cars, vehicle_params=env.params, planner=planner,
                         time_limit=time_budget)
-    first.game.mcp.wait_compiled()
+    first.game.wait_compiled()
     agents = {f"car_{i}": first if i == 0 else
               GNEMPCAgent(f"car_{i}", alpha=1.0, game=first.game, planner=planner, time_limit=time_budget)
               for i in range(n_cars)}

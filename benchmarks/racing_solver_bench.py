@@ -12,7 +12,12 @@ resampled too and counted (a GNE-MPC agent reports them as ``"contact"``). For e
 - ``warm``: after a cold solve, both cars apply their first input in the 10-sub-step
   simulator, and the game is re-solved at the new state from the shifted solution
   (primal and dual) -- the receding-horizon situation of a GNE-MPC agent;
-- ``warm, cold retry``: what the agent does -- the warm solve, and a cold one if it fails;
+- ``warm, cold retry``: what the ``mcp`` planner of the agent does -- the warm solve, and a
+  cold one if it fails;
+- ``warm, real-time``: :meth:`RacingGame.warm_solve` from the same shifted solution, what
+  the agent's default ``realtime`` planner does -- semismooth Newton for at most
+  ``WARM_NEWTON_ITER`` iterations, then the weighted-potential NLP (IPOPT) from the shifted
+  primal, polished by the MCP portfolio (the time includes the NLP);
 - ``warm, CasADi VM``: the same warm solve on a copy of the game whose MCP runs in CasADi's
   virtual machine (``jit=False``) -- the speed-up of compiling the game to C, measured on
   the same instances (the benchmark waits for the compile first, ~40 s once per machine);
@@ -84,15 +89,15 @@ def main(argv=None) -> int:
     game = RacingGame(track)
     built = time.perf_counter() - built
     compile_wait = time.perf_counter()
-    compiled = game.mcp.wait_compiled()
+    compiled = game.wait_compiled()
     compile_wait = time.perf_counter() - compile_wait
     vm_game = RacingGame(track, jit=False)
     rng = np.random.default_rng(args.seed)
     opts = dict(alpha=args.alpha, tol=args.tol, time_limit=args.time_limit)
-    rows = {"cold": [], "warm": [], "warm, cold retry": [], "warm, CasADi VM": [],
+    rows = {"cold": [], "warm": [], "warm, cold retry": [], "warm, real-time": [], "warm, CasADi VM": [],
             "MCP alone (lane-keeping start)": []}
     failures = []
-    overlapping = 0
+    overlapping = other_equilibrium = 0
     for i in tqdm(range(n), desc="racing solver bench"):
         start = sample_reliability_start(track, rng)
         while np.hypot(*(start["car_0"][4:6] - start["car_1"][4:6])) < game.d_safe:
@@ -118,6 +123,13 @@ def main(argv=None) -> int:
             retry, wall, cpu = _timed(game.solve, nxt, **opts)
             spent += [retry.solve_time, wall, cpu]
         rows["warm, cold retry"].append((retry.converged, *spent, None, retry.iterations))
+        fast, wall, cpu = _timed(lambda: game.warm_solve(nxt, game.shift(cold, nxt), factors=game.factors(args.alpha),
+                                                         tol=args.tol, time_limit=args.time_limit))
+        ok_cert = game.verify(fast).is_equilibrium if (certify and fast.converged) else None
+        rows["warm, real-time"].append(_record(fast, wall, cpu, ok_cert if fast.converged else (False if certify else None)))
+        if fast.converged and warm.converged and not np.allclose(game.gnep.pack_x(fast.solution.x),
+                                                                 game.gnep.pack_x(warm.solution.x), atol=1e-4):
+            other_equilibrium += 1
         vm, wall, cpu = _timed(lambda: vm_game.solve(nxt, initial_guess=vm_game.shift(cold, nxt), **opts))
         rows["warm, CasADi VM"].append(_record(vm, wall, cpu))
 
@@ -132,6 +144,8 @@ def main(argv=None) -> int:
     for name, rec in rows.items():
         if rec:
             print(_row(name, rec, base))
+    print(f"\nwarm, real-time vs warm: {other_equilibrium} instances solved by both ended on another "
+          "equilibrium (primal max difference > 1e-4)")
     if failures:
         print("\nfailures (instance, start, status, residual):")
         for f in failures[:20]:

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from agents import GNEMPCAgent, gne_mpc
+from agents import GNEMPCAgent
+from gne_racing_env.racing import game as racing_game
 from gne_racing_env.commands.race import race_from_args
 from gne_racing_env.racing.scenarios import sample_paper_mc, sample_paper_mc_cars, start_is_clear
 from gne_racing_env.study.race import make_race_env
@@ -32,12 +33,12 @@ def test_time_budget_ends_in_time_limit_and_the_fallback(game):
     assert generous.stats.failures == 0 and generous.stats.time_limits == 0
 
 
-@pytest.mark.parametrize("warm_newton_iter", [gne_mpc.WARM_NEWTON_ITER, 1])
+@pytest.mark.parametrize("warm_newton_iter", [racing_game.WARM_NEWTON_ITER, 1])
 def test_realtime_plans_are_certified_equilibria_of_the_reference_planner(warm_newton_iter, monkeypatch):
     """Closed loop with the real-time planner; at every step the MCP portfolio (the reference
     planner) from the same shifted solution finds the same equilibrium, and it certifies.
     With one Newton iteration every warm step goes through the potential-NLP restart."""
-    monkeypatch.setattr(gne_mpc, "WARM_NEWTON_ITER", warm_newton_iter)
+    monkeypatch.setattr(racing_game, "WARM_NEWTON_ITER", warm_newton_iter)
     env = make_race_env("L", steps=6)
     start = sample_paper_mc(env.track, np.random.default_rng(11))
     agent = GNEMPCAgent("car_0", track=env.track, alpha=0.05, vehicle_params=env.params, time_limit=math.inf)
@@ -49,7 +50,7 @@ def test_realtime_plans_are_certified_equilibria_of_the_reference_planner(warm_n
         previous = agent.last_solution
         u = agent.act(states)
         assert agent.stats.last_status == "solved"
-        restarted = any(s.method == "potential_nlp" for s in agent.stats.stages[-1])
+        restarted = any(s.method.startswith("potential_nlp") for s in agent.stats.stages[-1])
         assert restarted == (step == 0 or warm_newton_iter == 1)
         sol = agent.last_solution
         assert sol.residual <= agent.tol

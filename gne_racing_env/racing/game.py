@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from contextlib import suppress
+from dataclasses import dataclass, replace
 from itertools import combinations
 
 import casadi as ca
@@ -33,13 +34,19 @@ import numpy as np
 
 from ..games import GNEP, Solution, alpha_factors, factor_matrix
 from ..games.gnep import COLD_DUAL
+from ..games.jit import BackgroundCompile, compile_functions, jit_mode, library_path
 from ..games.solvers.base import Stage
-from .horizon import LANE_ROWS, S, STAGE_SIZE, CarHorizon
+from .horizon import LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
 from .track import Track
 from .vehicle import VehicleParams
 
 #: Dynamics rows (Frenet states) per step and car.
 _ROWS_PER_STEP = 4
+#: Semismooth-Newton iterations :meth:`RacingGame.warm_solve` gives the shifted warm start.
+#: Measured (20 paper_mc races, 2,360 warm solves of the MCP portfolio): 90% of the warm Newton
+#: solves that succeed take <= 14 iterations, 99% <= 33; the ones that stall crawl for a median
+#: 45 iterations (36 ms) while collision rows switch on.
+WARM_NEWTON_ITER = 15
 
 
 @dataclass(frozen=True)
@@ -82,10 +89,12 @@ class RacingSolution:
 
     @property
     def stages(self) -> tuple:
-        """Every stage of the solve (:class:`~gne_racing_env.games.solvers.base.Stage` s): the cold
-        start's NLP (``"potential_nlp"``) when there was one, then the MCP solver's stages."""
-        start = (Stage("potential_nlp", "start", 0, np.inf, self.start_time),) if self.start_time else ()
-        return start + tuple(self.solution.stages)
+        """Every stage of the solve (:class:`~gne_racing_env.games.solvers.base.Stage` s, in order):
+        the cold start's NLP (``"potential_nlp"``) when :meth:`RacingGame.solve` computed one,
+        then the MCP solver's stages (:meth:`RacingGame.warm_solve` records its own NLP)."""
+        if self.start_time and not any(s.method.startswith("potential_nlp") for s in self.solution.stages):
+            return (Stage("potential_nlp", "start", 0, np.inf, self.start_time),) + tuple(self.solution.stages)
+        return tuple(self.solution.stages)
 
     def positions(self, car: str) -> np.ndarray:
         """Predicted global positions ``(N+1, 2)`` (m) of ``car``."""
@@ -134,7 +143,7 @@ class RacingGame:
         self.cars = {name: CarHorizon(track, p, horizon, dt, substeps, lane_margin)
                      for name, p in zip(self.players, self.vehicle_params)}
         self.pairs = list(combinations(self.players, 2))
-        self._potential = None
+        self._potential = self._stagewise = None
         self.gnep = self._build(jit)
 
     def _build(self, jit: bool | None) -> GNEP:
@@ -214,7 +223,7 @@ class RacingGame:
                            {name: np.full(car.horizon * LANE_ROWS, COLD_DUAL) for name, car in self.cars.items()},
                            np.full(self.gnep.n_shared, COLD_DUAL))
 
-    def cold_start(self, states, factors=None, primal: Solution | None = None) -> Solution:
+    def cold_start(self, states, factors=None) -> Solution:
         """A start for :meth:`solve` when no previous solution exists: the weighted-potential point.
 
         The game is a weighted potential game: ``J_i = phi_i(x^i) + (terms without x^i)`` with
@@ -225,22 +234,25 @@ class RacingGame:
         and the common ``sigma`` equal to the NLP's collision multipliers. So that NLP (IPOPT,
         from the lane-keeping rollouts) yields a primal-dual point at or next to an equilibrium
         of exactly these factors, and the MCP solver only polishes it. Falls back to
-        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails. ``primal``: where
-        IPOPT starts (e.g. :meth:`shift` of the previous solution; default the lane-keeping
-        rollouts).
+        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails.
         """
         x0 = self.unwrap(states)
+        lane = self.lane_keeping_start(x0)
         a = factor_matrix(factors, self.players, self.gnep.n_shared)
         if not np.allclose(a, a[:, :1]):
-            return self.lane_keeping_start(x0)
+            return lane
         nlp = self._potential_nlp()
         p = np.concatenate([x0[name] for name in self.players] + [a[:, 0]])
-        start = self.lane_keeping_start(x0) if primal is None else primal
-        r = nlp["solver"](x0=np.concatenate([start.x[name] for name in self.players]), p=p, lbx=nlp["lbx"],
+        r = nlp["solver"](x0=np.concatenate([lane.x[name] for name in self.players]), p=p, lbx=nlp["lbx"],
                           ubx=nlp["ubx"], lbg=nlp["lbg"], ubg=nlp["ubg"])
         if not nlp["solver"].stats()["success"]:
-            return self.lane_keeping_start(x0)
-        x, lam = np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1)
+            return lane
+        return self._kkt_point(np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1), a[:, 0])
+
+    def _kkt_point(self, x: np.ndarray, lam: np.ndarray, a: np.ndarray) -> Solution:
+        """The MCP point of a KKT point ``(x, lam)`` of the weighted-potential NLP with factors ``a``
+        (``lam`` in :meth:`_potential_nlp`'s row order): ``(mu_i, lambda_i) = a_i (nu_i, eta_i)``
+        and ``sigma`` the collision multipliers (:meth:`cold_start`)."""
         sizes = [car.size for car in self.cars.values()]
         eq = [car.horizon * _ROWS_PER_STEP for car in self.cars.values()]
         ineq = [car.horizon * LANE_ROWS for car in self.cars.values()]
@@ -248,8 +260,8 @@ class RacingGame:
         mus = np.split(lam[:sum(eq)], np.cumsum(eq)[:-1])
         lams = np.split(np.maximum(lam[sum(eq):sum(eq) + sum(ineq)], 0.0), np.cumsum(ineq)[:-1])
         return self._guess({name: xs[i] for i, name in enumerate(self.players)},
-                           {name: a[i, 0] * mus[i] for i, name in enumerate(self.players)},
-                           {name: a[i, 0] * lams[i] for i, name in enumerate(self.players)},
+                           {name: a[i] * mus[i] for i, name in enumerate(self.players)},
+                           {name: a[i] * lams[i] for i, name in enumerate(self.players)},
                            np.maximum(lam[sum(eq) + sum(ineq):], 0.0))
 
     def _potential_nlp(self) -> dict:
@@ -278,6 +290,144 @@ class RacingGame:
             "ubg": np.zeros(h.numel() + g.numel()),
         }
         return self._potential
+
+    def stagewise_start(self, states, factors, primal: Solution) -> Solution | None:
+        """The weighted-potential point of :meth:`cold_start`, solved by FATROP from ``primal``.
+
+        Same NLP, same KKT map to the MCP, but with the variables and rows in stage order
+        (:meth:`_stagewise_nlp`) so that FATROP's structure-exploiting interior point (a
+        Riccati recursion per iteration) applies; compiled to C like the MCP. Measured on 80
+        warm steps where semismooth Newton failed (2 cars, compiled): CPU median 6.2 ms, p90
+        9.0, max 21 ms against IPOPT's 14.7 / 33 / 227 ms, 78 of 80 solved. ``None`` for
+        per-row factors or when FATROP fails.
+        """
+        x0 = self.unwrap(states)
+        a = factor_matrix(factors, self.players, self.gnep.n_shared)
+        if not np.allclose(a, a[:, :1]):
+            return None
+        nlp = self._stagewise_nlp()
+        src = nlp["x_source"]
+        own, init = src >= 0, np.concatenate([x0[name][:_ROWS_PER_STEP] for name in self.players])
+        fixed = init[np.maximum(-1 - src, 0)]  # the initial states: variables fixed by their bounds
+        start = np.concatenate([primal.x[name] for name in self.players])
+        lbx = np.where(own, nlp["lbx"][np.maximum(src, 0)], fixed)
+        ubx = np.where(own, nlp["ubx"][np.maximum(src, 0)], fixed)
+        solver = nlp["solver"]()
+        r = solver(x0=np.where(own, start[np.maximum(src, 0)], fixed), p=a[:, 0], lbx=lbx, ubx=ubx,
+                   lbg=nlp["lbg"], ubg=nlp["ubg"])
+        if not solver.stats()["success"]:
+            return None
+        w = np.asarray(r["x"]).reshape(-1)
+        x = np.empty(start.size)
+        x[src[own]] = w[own]
+        lam = np.empty(nlp["row_source"].size)
+        lam[nlp["row_source"]] = np.asarray(r["lam_g"]).reshape(-1)
+        return self._kkt_point(x, lam, a[:, 0])
+
+    def _stagewise_nlp(self) -> dict:
+        """:meth:`_potential_nlp` in FATROP's stage order, built once.
+
+        Variables ``[X_0, U_0, X_1, U_1, .., U_{N-1}, X_N]`` with ``X_k`` every car's Frenet state
+        at step ``k`` (``X_0``: variables fixed by their bounds to the current states) and
+        ``U_k`` every car's input; rows per stage: the gap-closing dynamics
+        ``X_{k+1} - f(X_k, U_k) = 0``, then the lane and collision rows on ``X_k`` (``<= 0``;
+        those on ``X_N`` last).
+        ``x_source`` / ``row_source`` map them to :meth:`_potential_nlp`'s variables
+        (``-1 - j``: initial-state entry ``j``) and rows. FATROP runs in CasADi's virtual
+        machine until its functions are compiled (:mod:`~gne_racing_env.games.jit` policy: in
+        the background, ~40 s once per machine for two cars).
+        """
+        if self._stagewise is not None:
+            return self._stagewise
+        names, N, M = self.players, self.horizon, self.n_cars
+        z = {name: self.gnep.variables(name) for name in names}
+        weights = ca.SX.sym("factors", M)
+        objective = sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
+                        for i, (name, car) in enumerate(self.cars.items()))
+        lane = {name: car.lane_rows(z[name]) for name, car in self.cars.items()}
+        shared = self._shared_rows(z)
+        size, eq_rows, lane_rows = self.cars[names[0]].size, N * _ROWS_PER_STEP, N * LANE_ROWS
+        first_lane, first_shared = M * eq_rows, M * (eq_rows + lane_rows)
+        w, w_src, g, g_src = [], [], [], []
+        for i, name in enumerate(names):
+            w.append(ca.SX.sym(f"x0_{name}", _ROWS_PER_STEP))
+            w_src += [-1 - (_ROWS_PER_STEP * i + j) for j in range(_ROWS_PER_STEP)]
+        state = list(w)
+
+        def path_rows(k: int) -> None:  # lane and collision rows of step k (1..N)
+            for i, name in enumerate(names):
+                g.append(lane[name][LANE_ROWS * (k - 1):LANE_ROWS * k])
+                g_src.extend(first_lane + i * lane_rows + LANE_ROWS * (k - 1) + np.arange(LANE_ROWS))
+            for pair in range(len(self.pairs)):
+                g.append(shared[pair * N + k - 1])
+                g_src.append(first_shared + pair * N + k - 1)
+
+        for k in range(N):
+            stage = slice(k * STAGE_SIZE, (k + 1) * STAGE_SIZE)
+            for part in (slice(0, V), slice(V, STAGE_SIZE)):  # U_k of every car, then X_{k+1}
+                for i, name in enumerate(names):
+                    w.append(z[name][stage][part])
+                    w_src.extend(i * size + k * STAGE_SIZE + np.arange(STAGE_SIZE)[part])
+            for i, (name, car) in enumerate(self.cars.items()):
+                u, x_next = z[name][stage][:V], z[name][stage][V:]
+                g.append(x_next - car.step(ca.vertcat(state[i], 0, 0), u)[:_ROWS_PER_STEP])
+                g_src.extend(i * eq_rows + _ROWS_PER_STEP * k + np.arange(_ROWS_PER_STEP))
+            if k >= 1:  # after the gap-closing rows of stage k: its path rows (on X_k)
+                path_rows(k)
+            state = [z[name][stage][V:] for name in names]
+        path_rows(N)
+        g_src = np.asarray(g_src)
+        equality = g_src < first_lane
+        nlp = {"x": ca.vertcat(*w), "p": weights, "f": objective, "g": ca.vertcat(*g)}
+        opts = {"print_time": False, "structure_detection": "auto", "equality": equality.tolist(),
+                "fatrop": {"print_level": 0, "tol": 1e-4, "max_iter": 200}}
+        solver = ca.nlpsol("racing_stagewise", "fatrop", nlp, opts)
+        functions = [solver.oracle()] + [solver.get_function(f) for f in solver.get_function()]
+        mode, compiled = jit_mode(functions), {}
+        if mode == "now":
+            with suppress(RuntimeError, OSError):
+                compile_functions(functions, "racing_stagewise")
+                compiled["lib"] = library_path(functions, "racing_stagewise")
+        background = BackgroundCompile(functions, "racing_stagewise") if mode == "background" else None
+
+        def current():
+            """The compiled solver once its library exists, else the virtual machine's."""
+            if "solver" not in compiled:
+                if background is not None and background.poll() is not None:
+                    compiled["lib"] = background.lib
+                if "lib" in compiled:
+                    compiled["solver"] = ca.nlpsol("racing_stagewise", "fatrop", str(compiled["lib"]), opts)
+            return compiled.get("solver", solver)
+
+        def compiling() -> bool:
+            return background is not None and "lib" not in compiled and not background.failed \
+                and background.poll() is None
+
+        self._stagewise = {
+            "solver": current, "compiling": compiling, "compiled": lambda: "solver" in compiled,
+            "x_source": np.asarray(w_src), "row_source": g_src,
+            "lbx": np.concatenate([car.lb for car in self.cars.values()]),
+            "ubx": np.concatenate([car.ub for car in self.cars.values()]),
+            "lbg": np.where(equality, 0.0, -np.inf), "ubg": np.zeros(g_src.size),
+        }
+        return self._stagewise
+
+    def prepare(self) -> None:
+        """Build the NLP solvers of :meth:`cold_start` and :meth:`warm_solve` now (once per game,
+        ~1.5 s for two cars) rather than inside the first solve that needs them."""
+        self._potential_nlp()
+        self._stagewise_nlp()
+
+    def wait_compiled(self, timeout: float = 900.0, poll: float = 0.5) -> bool:
+        """Wait up to ``timeout`` s for the game's compiled code (the MCP and the stage-wise NLP
+        of :meth:`stagewise_start`); returns whether both run compiled."""
+        deadline = time.monotonic() + timeout
+        mcp = self.mcp.wait_compiled(timeout)
+        nlp = self._stagewise_nlp()
+        while nlp["compiling"]() and time.monotonic() < deadline:
+            time.sleep(poll)
+        nlp["solver"]()  # adopt the library if it is ready
+        return mcp and nlp["compiled"]()
 
     def shift(self, previous: RacingSolution, states) -> Solution:
         """Warm start one step later: ``previous`` shifted by a step (primal and dual).
@@ -332,6 +482,45 @@ class RacingGame:
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
                               max_iter=max_iter, time_limit=time_limit, **options)
         return self.result(sol, start_time)
+
+    def warm_solve(self, states, shifted: Solution, *, factors=None, tol: float = 1e-6,
+                   time_limit: float = np.inf, newton_iter: int | None = None) -> RacingSolution:
+        """The real-time warm solve from ``shifted`` (:meth:`shift` of the previous solution).
+
+        1. Semismooth Newton from ``shifted`` for at most ``newton_iter`` iterations (default
+           :data:`WARM_NEWTON_ITER`);
+        2. if that fails, the weighted-potential NLP solved by FATROP from the shifted primal
+           (:meth:`stagewise_start`; if FATROP fails, IPOPT's :meth:`cold_start`), polished by
+           the MCP portfolio (``method="auto"``): the same factored equilibrium conditions, so
+           the result is a GNE of the same factors (certify with :meth:`verify`).
+
+        All within ``time_limit`` wall seconds (a stage that would exceed it stops with status
+        ``"time_limit"``; the NLP is not interruptible and starts only with time left). The
+        result's :attr:`RacingSolution.stages` lists every stage run, and its ``solve_time``
+        the whole wall time. For per-row factors step 2 is the MCP portfolio from the
+        lane-keeping start.
+        """
+        begin = time.perf_counter()
+        x0 = self.unwrap(states)
+        sol = self.solve(x0, factors=factors, initial_guess=shifted, method="semismooth_newton", tol=tol,
+                         max_iter=WARM_NEWTON_ITER if newton_iter is None else newton_iter, time_limit=time_limit)
+        left = time_limit - (time.perf_counter() - begin)
+        if sol.converged or left <= 0:
+            return sol
+        stages = list(sol.stages)
+        start = time.perf_counter()
+        guess = self.stagewise_start(x0, factors, shifted)
+        stages.append(Stage("potential_nlp/fatrop", "failed" if guess is None else "start", 0, np.inf,
+                            time.perf_counter() - start))
+        if guess is None:
+            start = time.perf_counter()
+            guess = self.cold_start(x0, factors)
+            stages.append(Stage("potential_nlp", "start", 0, np.inf, time.perf_counter() - start))
+        left = max(time_limit - (time.perf_counter() - begin), 1e-6)
+        polished = self.solve(x0, factors=factors, initial_guess=guess, tol=tol, time_limit=left)
+        stages += polished.solution.stages
+        return RacingSolution(replace(polished.solution, stages=tuple(stages)), polished.states, polished.inputs,
+                              polished.costs, time.perf_counter() - begin - polished.solution.solve_time)
 
     def result(self, sol: Solution, start_time: float = 0.0) -> RacingSolution:
         """A GNEP :class:`Solution` of this game as a :class:`RacingSolution` (trajectories, costs)."""
