@@ -6,6 +6,7 @@ normalized equilibrium, ``> 1`` more yielding). The agent believes every opponen
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 from gne_racing_env.checks import positive_float
@@ -14,6 +15,12 @@ from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
 from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
+
+
+#: The default time budget in steps while the game runs in CasADi's virtual machine.
+VM_BUDGET_FACTOR = 10.0
+#: The agent's planners (see :class:`GNEMPCAgent`).
+PLANNERS = ("realtime", "mcp")
 
 
 class GNEMPCAgent(MPCAgent):
@@ -30,18 +37,36 @@ class GNEMPCAgent(MPCAgent):
         n_cars, vehicle_params, config: the game (see :class:`RacingGame`; ``config``
             defaults to :data:`~.base.CLOSED_LOOP_GAME`, not the paper's 0.4 m collision
             distance); ``vehicle_params`` is what the agent believes about every car.
-        tol: MCP natural-residual tolerance; time_limit: wall seconds per solve attempt.
+        tol: MCP natural-residual tolerance.
+        time_limit: the per-step time budget (wall seconds), shared by every attempt of one
+            step (warm and cold). A plan that would exceed it stops with status ``"time_limit"``
+            and the agent uses its fallback (counted in ``stats.failures`` and
+            ``stats.time_limits``). Default ``None``: the step ``dt`` (0.1 s: a 10 Hz controller)
+            when the game runs compiled, :data:`VM_BUDGET_FACTOR` steps while it runs in CasADi's
+            virtual machine (about 8x slower: during the background compile or with
+            ``GNE_RACING_JIT=small``). ``math.inf`` makes the races independent of the machine's
+            speed (the Monte Carlo and evaluation studies). The cold start's NLP (IPOPT, median
+            ~15 ms) is not interruptible: the budget is checked before it starts.
+        planner: ``"realtime"`` (default, see :meth:`_plan`) or ``"mcp"`` (the MCP portfolio
+            from the shifted solution, then a cold start: the general path and the baseline
+            of ``benchmarks/closed_loop_bench.py``).
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
             ignored); agents of one configuration can share it (solves are sequential).
     """
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
-                 config: GameConfig = CLOSED_LOOP_GAME, tol: float = 1e-6, time_limit: float = 0.5,
-                 game: RacingGame | None = None):
+                 config: GameConfig = CLOSED_LOOP_GAME, tol: float = 1e-6, time_limit: float | None = None,
+                 game: RacingGame | None = None, planner: str = "realtime"):
         super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
         self.alpha = alpha
-        self.tol, self.time_limit = float(tol), float(time_limit)
+        if planner not in PLANNERS:
+            raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
+        if time_limit is not None and not time_limit > 0:
+            raise ValueError(f"time_limit must be > 0 seconds or None, got {time_limit!r}")
+        self.tol, self.time_limit, self.planner = float(tol), time_limit, planner
+        if self.game.mcp.compiled or self.game.mcp.compiling:  # a real-time budget: no timed step builds a solver
+            self.game.prepare()
         self.last_solution: RacingSolution | None = None
 
     @property
@@ -54,22 +79,40 @@ class GNEMPCAgent(MPCAgent):
         self._alpha = positive_float("alpha", value)
         self.factors = self.game.alpha_factors(self.agent_id, self._alpha)
 
+    def budget(self) -> float:
+        """This step's time budget in seconds (see ``time_limit``)."""
+        if self.time_limit is not None:
+            return float(self.time_limit)
+        return self.game.dt * (1.0 if self.game.mcp.compiled else VM_BUDGET_FACTOR)
+
     def _forget(self) -> None:
         self.last_solution = None
 
     def _plan(self, x) -> Plan:
-        spent, sol = 0.0, None
+        """Warm solve from the previous solution shifted by a step (``realtime``:
+        :meth:`RacingGame.warm_solve`; ``mcp``: the MCP portfolio), then, at a race's first
+        step, after a failed step, or when the warm solve failed with time left, a cold start
+        (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
+        portfolio); every attempt within this step's :meth:`budget`."""
+        begin = time.perf_counter()
+        deadline, sol, stages = begin + self.budget(), None, []
         if self.last_solution is not None and self.last_solution.converged:
-            sol = self._solve(x, self.game.shift(self.last_solution, x))
-            spent += sol.solve_time
-        if sol is None or not sol.converged:
-            sol = self._solve(x, None)
-            spent += sol.solve_time
+            shifted = self.game.shift(self.last_solution, x)
+            if self.planner == "realtime":
+                sol = self.game.warm_solve(x, shifted, factors=self.factors, tol=self.tol,
+                                           time_limit=max(deadline - time.perf_counter(), 1e-6))
+            else:
+                sol = self._solve(x, shifted, deadline)
+            stages += sol.stages
+        if sol is None or (not sol.converged and time.perf_counter() < deadline):
+            sol = self._solve(x, None, deadline)
+            stages += sol.stages
         if sol.converged:
             self.last_solution = sol
         return Plan(sol.converged, sol.status, sol.inputs[self.agent_id],
-                    {car: sol.positions(car) for car in self.game.players}, spent)
+                    {car: sol.positions(car) for car in self.game.players}, time.perf_counter() - begin,
+                    tuple(stages))
 
-    def _solve(self, x, guess) -> RacingSolution:
+    def _solve(self, x, guess, deadline: float) -> RacingSolution:
         return self.game.solve(x, factors=self.factors, initial_guess=guess, tol=self.tol,
-                               time_limit=self.time_limit)
+                               time_limit=max(deadline - time.perf_counter(), 1e-6))

@@ -1,7 +1,8 @@
 """``gne-race race`` (one custom race) and ``gne-race demo`` (the README's main job).
 
-Both race ego ``car_0`` against opponent ``car_1`` from a seeded ``paper_mc`` start (on an open
-track, before its turn: :func:`~gne_racing_env.racing.scenarios.open_track_start_range`), print the
+Both race ego ``car_0`` against opponent ``car_1`` (``race --cars 3|4``: against two or three
+GNE-MPC opponents) from a seeded ``paper_mc`` start (on an open track, before its turn:
+:func:`~gne_racing_env.racing.scenarios.open_track_start_range`), print the
 outcome and solver statistics, and save a GIF of the race with the agents' predicted
 trajectories.
 """
@@ -12,12 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import EGO, OPPONENT
+from agents import EGO, OPPONENT, GNEMPCAgent
 
+from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
-from ..racing.scenarios import open_track_start_range, sample_paper_mc
+from ..racing.scenarios import (EXTRA_V_MAX, PAPER_MC_V_MAX, open_track_start_range, sample_paper_mc,
+                                sample_paper_mc_cars)
 from ..racing.track import make_track
-from ..study.race import AGENT_KINDS, make_agent, make_race_env, run_race
+from ..study.race import AGENT_KINDS, make_agent, run_race
 from . import Command
 from .options import check_output_file, nonnegative_int, positive_float, positive_int
 
@@ -35,25 +38,41 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
     parser.add_argument("--opponent-alpha", type=positive_float, default=1.0, help="opponent alpha")
     parser.add_argument("--ego-agent", choices=AGENT_KINDS, default="gne", help="ego agent type")
     parser.add_argument("--opponent-agent", choices=AGENT_KINDS, default="gne", help="opponent agent type")
+    parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
+                        help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
+                             "opponent (GNE-MPC only)")
 
 
-def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None) -> int:
-    """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``."""
-    if steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {steps}")
+def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None,
+                   cars: int = 2) -> int:
+    """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``;
+    ``cars``: 2, or 3-4 GNE-MPC cars (every car after ``car_0`` plays ``opponent``), from
+    :func:`~gne_racing_env.racing.scenarios.sample_paper_mc_cars`."""
+    if cars > 2 and (ego[0], opponent[0]) != ("gne", "gne"):
+        raise ValueError(f"--cars {cars} races GNE-MPC agents only (--ego-agent gne --opponent-agent gne)")
     if gif is not None:
         check_output_file(gif, "--gif")
-    env = make_race_env(make_track(track), render_mode="rgb_array" if gif else None, steps=steps)
-    start = sample_paper_mc(env.track, np.random.default_rng(seed), open_track_start_range(env.track))
-    agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
-              for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
+    env = parallel_env(track=make_track(track), n_cars=cars, v_max=PAPER_MC_V_MAX + (EXTRA_V_MAX,) * (cars - 2),
+                       render_mode="rgb_array" if gif else None, max_steps=steps)
+    rng = np.random.default_rng(seed)
+    if cars == 2:
+        start = sample_paper_mc(env.track, rng, open_track_start_range(env.track))
+        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
+                  for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
+    else:
+        start = sample_paper_mc_cars(env.track, rng, cars)
+        first = GNEMPCAgent(EGO, track=env.track, alpha=ego[1], n_cars=cars, vehicle_params=env.params)
+        agents = {EGO: first, **{name: GNEMPCAgent(name, alpha=opponent[1], game=first.game)
+                                 for name in env.possible_agents[1:]}}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)
     outcome = "ego WINS" if result.win else "ego loses"
     why = " (crash)" if result.crash else " (off track)" if result.offtrack else ""
-    print(f"track {track}, seed {seed}: ego {_played(ego, agents[EGO])} vs opponent "
-          f"{_played(opponent, agents[OPPONENT])}, {result.steps} steps of {env.dt:g} s")
+    rivals = f"opponent {_played(opponent, agents[OPPONENT])}" if cars == 2 else \
+        f"{cars - 1} opponents {_played(opponent, agents[OPPONENT])}"
+    print(f"track {track}, seed {seed}: ego {_played(ego, agents[EGO])} vs {rivals}, "
+          f"{result.steps} steps of {env.dt:g} s")
     print(f"{outcome}{why}: gap s_ego - s_opp {result.initial_gap:+.3f} m -> {result.final_gap:+.3f} m")
-    for name in (EGO, OPPONENT):
+    for name in agents:
         times = np.array(result.solve_times[name]) * 1e3
         if times.size:
             print(f"  {name}: {result.solves[name]} solves, {result.failures[name]} failures, solve time "
@@ -83,7 +102,7 @@ def _played(spec: tuple, agent) -> str:
 
 def _run_race(args: argparse.Namespace) -> int:
     return race_from_args(args.track, (args.ego_agent, args.ego_alpha), (args.opponent_agent, args.opponent_alpha),
-                          args.seed, args.steps, None if args.no_gif else args.gif)
+                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars)
 
 
 def _run_demo(args: argparse.Namespace) -> int:
