@@ -108,3 +108,24 @@ def test_rl_driver_races_a_gne_mpc_opponent_in_run_race(tmp_path):
     assert result.solves["car_0"] == 0 and result.solves["car_1"] == result.steps >= 1
     acted = ego.stats.statuses["policy"]  # the ego acts while it is on the track and clear
     assert acted == result.steps if not (result.offtrack or result.crash) else 1 <= acted <= result.steps
+
+
+def test_the_shipped_driver_plays_in_the_studies_and_the_race_command():
+    from agents.rl_driver import DEFAULT_DRIVER, driver_summary
+    from gne_racing_env.study.opponents import Opponent, OpponentSpec, parse_population, sample_opponent
+    from gne_racing_env.study.race import describe, make_agent
+
+    assert DEFAULT_DRIVER.is_file() and driver_summary(DEFAULT_DRIVER)["scenario"] == "paper_mc"
+    assert parse_population("normalized,rl") == ("normalized", "rl") and "rl" not in parse_population("mixed")
+    assert sample_opponent(np.random.default_rng(0), ("rl",)) == OpponentSpec("rl")
+    env = make_race_env("L", steps=5)
+    opponent = Opponent("car_1", env.track, env.params)
+    opponent.set_spec(OpponentSpec("rl"))
+    assert isinstance(opponent.agent, RLDriverAgent) and describe("car_1", opponent) == "car_1: RL driver"
+    ego = make_agent("rl", "car_0", env.track, 1.0, env.params)
+    assert isinstance(ego, RLDriverAgent) and describe("car_0", ego) == "car_0 EGO: RL driver"
+    from gne_racing_env.racing.scenarios import sample_paper_mc
+
+    result = run_race(env, {"car_0": ego, "car_1": opponent}, sample_paper_mc(env.track, np.random.default_rng(1)),
+                      steps=5)
+    assert result.steps >= 1 and result.solves == {"car_0": 0, "car_1": 0}  # nobody solves a game
