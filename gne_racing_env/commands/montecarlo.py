@@ -5,7 +5,7 @@ import argparse
 import os
 from pathlib import Path
 
-from gne_racing_env.cli import check_output_dir, command, nonnegative_int, positive_float, positive_int
+from gne_racing_env.cli import check_output_dir, command, nonnegative_int, positive_int
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
