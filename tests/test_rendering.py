@@ -169,3 +169,13 @@ def test_recorded_race_labels_cars_and_ends_with_the_outcome():
     from agents import GNEMPCAgent
 
     assert describe("car_1", GNEMPCAgent("car_1", alpha=0.2, game=agents["car_0"].game)) == "car_1: GNE-MPC, alpha 0.2"
+    from agents import MetaAlphaAgent
+
+    class Policy:  # always the action of alpha = 50
+        def predict(self, obs, deterministic=True):
+            return np.array([1.0], np.float32), None
+
+    meta = MetaAlphaAgent(agent_id="car_0", model=Policy(), game=agents["car_0"].game, steps=3)
+    assert describe("car_0", meta) == "car_0 EGO: meta-policy GNE-MPC, alpha –"  # nothing picked yet
+    meta.act(sample_paper_mc(env.track, np.random.default_rng(0)))
+    assert describe("car_0", meta) == "car_0 EGO: meta-policy GNE-MPC, alpha 50"

@@ -138,14 +138,18 @@ AGENT_NAMES = {"GNEMPCAgent": "GNE-MPC", "NormalizedAgent": "GNE-MPC", "MetaAlph
 def describe(name: str, agent) -> str:
     """A car's label: ``"car_0 EGO: GNE-MPC, alpha 0.05"`` -- its name, ``EGO`` for ``car_0``, the
     agent's type and, for agents with an ``alpha``, the one it plays now (a policy's or a
-    switching opponent's current alpha). Wrappers that drive through ``.agent`` (the study's
+    switching opponent's current alpha; ``–`` before a policy's first pick). Wrappers that drive through ``.agent`` (the study's
     opponent) are described by the agent driving."""
     inner = getattr(agent, "agent", None)
     agent = inner if inner is not None else agent
     kind = AGENT_NAMES.get(type(agent).__name__, type(agent).__name__)
     alpha = getattr(agent, "alpha", None)
     who = f"{name} EGO" if name == EGO else name
-    return f"{who}: {kind}" + (f", alpha {alpha:.3g}" if alpha is not None else "")
+    if alpha is None:
+        return f"{who}: {kind}"
+    if getattr(agent, "alphas", None) == []:  # a policy that has not picked yet (before its first step)
+        return f"{who}: {kind}, alpha –"
+    return f"{who}: {kind}, alpha {alpha:.3g}"
 
 
 def _counters(agent) -> tuple[int, int, list[float]]:
