@@ -67,7 +67,7 @@ def _row(name, records, baseline_median=None):
     return (f"| {name} | {len(records)} | {100 * solved.mean():.1f} % | {np.median(t):.1f} | "
             f"{np.percentile(t, 95):.1f} | {t.max():.1f} | {np.median(wall):.1f} | {np.median(cpu):.1f} | {np.percentile(cpu, 95):.1f} | "
             f"{np.median(iters):.0f} | "
-            f"{(100 * np.mean(cert)) if cert else float('nan'):.1f} % | {ratio} |")
+            f"{f'{100 * np.mean(cert):.1f} %' if cert else '–'} | {ratio} |")
 
 
 def main(argv=None) -> int:
