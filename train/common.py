@@ -2,6 +2,7 @@
 with a wall-clock budget."""
 from __future__ import annotations
 
+import json
 import math
 import time
 from datetime import datetime, timezone
@@ -62,3 +63,20 @@ def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None, p
 
     every = max(1, 10_000 // n_envs)
     return [Progress(), CheckpointCallback(every, str(out / "checkpoints"), name_prefix=prefix)]
+
+
+def learn_and_save(model, venv, total: int, callbacks, path: Path, summary: dict) -> dict:
+    """Train ``model`` for ``total`` steps (``venv`` closed whatever happens), save it to ``path``
+    and ``summary`` -- completed with ``steps_done``, ``seconds`` and ``steps_per_second`` -- to
+    ``path.with_suffix(".json")``; return the completed summary."""
+    start = time.monotonic()
+    try:
+        model.learn(total_timesteps=total, callback=callbacks)
+    finally:
+        venv.close()
+    seconds = time.monotonic() - start
+    model.save(path)
+    summary = {**summary, "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
+               "steps_per_second": round(model.num_timesteps / max(seconds, 1e-9), 2)}
+    path.with_suffix(".json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -18,7 +18,6 @@ import json
 import numbers
 import os
 import sys
-import time
 from pathlib import Path
 
 import gymnasium
@@ -26,7 +25,7 @@ import gymnasium
 from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, RACE_STEPS, alpha_to_action
 from agents.opponents import parse_population
 from gne_racing_env.study.alpha_select import CRASH_PENALTY, check_crash_penalty
-from train.common import build_callbacks, check_out, default_out, whole_updates
+from train.common import build_callbacks, check_out, default_out, learn_and_save, whole_updates
 
 MODEL_NAME = "alpha_ppo.zip"
 #: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
@@ -131,22 +130,13 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
     set_initial_alpha(model, initial_alpha)
     model.set_logger(configure(str(out), ["csv"]))
-    start = time.monotonic()
     callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
-    try:
-        model.learn(total_timesteps=total, callback=callbacks)
-    finally:
-        venv.close()
-    seconds = time.monotonic() - start
-    model.save(out / MODEL_NAME)
-    summary = {"steps_requested": steps, "steps_planned": total, "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
-               "steps_per_second": round(model.num_timesteps / max(seconds, 1e-9), 2), "seed": seed,
+    summary = {"steps_requested": steps, "steps_planned": total, "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
                "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
                "ppo": {key: value for key, value in hyper.items() if key != "policy_kwargs"},
                "net_arch": hyper["policy_kwargs"]["net_arch"], "log_std_init": hyper["policy_kwargs"]["log_std_init"]}
-    (out / MODEL_NAME).with_suffix(".json").write_text(json.dumps(summary, indent=2))
-    return model, summary
+    return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary)
 
 
 def main(argv=None) -> int:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ from pettingzoo.utils import BaseParallelWrapper
 from agents.rl_driver import to_physical
 from gne_racing_env.envs.racing_env import parallel_env
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
-from train.common import build_callbacks, check_out, default_out, whole_updates
+from train.common import build_callbacks, check_out, default_out, learn_and_save, whole_updates
 
 MODEL_NAME = "driver_ppo.zip"
 RACE_STEPS = 60
@@ -130,23 +129,14 @@ def train(steps: int, seed: int, out: Path, copies: int = 2, race_steps: int = R
     hyper = ppo_kwargs(n_steps)
     model = PPO("MlpPolicy", venv, device="cpu", verbose=0, **hyper)
     model.set_logger(configure(str(out), ["csv"]))
-    start = time.monotonic()
     callbacks = build_callbacks(total, out, venv.num_envs, minutes, "driver_ppo") if progress else None
-    try:
-        model.learn(total_timesteps=total, callback=callbacks)
-    finally:
-        venv.close()
-    seconds = time.monotonic() - start
-    model.save(out / MODEL_NAME)
-    summary = {"steps_requested": steps, "steps_planned": total, "steps_done": int(model.num_timesteps),
-               "seconds": round(seconds, 1), "seed": seed, "track": "L", "scenario": "paper_mc",
+    summary = {"steps_requested": steps, "steps_planned": total, "seed": seed, "track": "L", "scenario": "paper_mc",
                "v_max": list(PAPER_MC_V_MAX), "race_steps": race_steps, "copies": copies, "lookahead": list(LOOKAHEAD),
                "crash_penalty": crash_penalty, "progress_weight": progress_weight,
                "action": "normalized [-1, 1]^2 -> [a_min, a_max] x [-delta_max, delta_max]",
                "ppo": {k: v for k, v in hyper.items() if k != "policy_kwargs"},
                "net_arch": hyper["policy_kwargs"]["net_arch"], "log_std_init": hyper["policy_kwargs"]["log_std_init"]}
-    (out / MODEL_NAME).with_suffix(".json").write_text(json.dumps(summary, indent=2))
-    return model, summary
+    return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary)
 
 
 def main(argv=None) -> int:
