@@ -1,0 +1,310 @@
+"""Online estimation of an opponent's ``alpha`` from the states it drives through.
+
+The model (``docs/racing.md``, "One alpha"): the opponent is a GNE-MPC agent
+(:class:`~agents.gne_mpc.GNEMPCAgent`) that believes we play factor 1 and plays its own
+factor ``alpha`` — ITS factor over OURS (``< 1`` aggressive, ``1`` normalized, ``> 1``
+yielding) — and that may switch ``alpha`` at any time. ``alpha`` enters its game only
+through the shared collision rows: while their multipliers ``sigma`` are zero, one solution
+solves the game for every factor, so the opponent's input says nothing about ``alpha``.
+
+Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid of
+``alpha`` (default 9 points over ``[0.02, 50]``), plus one "not a GNE agent" hypothesis.
+
+- **Prediction** (the per-grid game solves). For every grid point the estimator keeps a
+  replica of the opponent: a :class:`GNEMPCAgent` on the opponent's car with that alpha,
+  playing the same game (:data:`~agents.base.CLOSED_LOOP_GAME` unless ``game``/``config``
+  say otherwise), warm-started from its own previous solution. ``update(states)`` asks every
+  replica what it would have done at the *previous* states — the same computation as the
+  opponent's own when the alpha is right, projections, clipping and fallbacks included.
+  **Gate**: the replica of the most probable alpha solves first; when its collision
+  multipliers are all zero (``max sigma <= SIGMA_INACTIVE``) its input is every replica's
+  (they are handed its solution as their next warm start) and the step costs one solve.
+  Otherwise only the replicas with posterior weight ``>= min_weight`` solve; the others
+  take the prediction of the nearest grid point that did (piecewise-constant in log alpha).
+- **Likelihood**. Each predicted input is pushed through the simulator step
+  (:meth:`~gne_racing_env.racing.vehicle.Vehicle.step`, the env's 10-sub-step RK4, with its
+  input and speed clipping) from the previous observed state and compared with the observed
+  next state on ``[v, e_psi, s, e_y]``: Gaussian, covariance
+  ``2 R + B Q B'`` with ``R`` the observation noise (speed, heading, position; the previous
+  and the next state are both observed), ``B = d x_next / d u`` (finite differences) and
+  ``Q`` the input noise that covers the grid's spacing and model mismatch. Comparing states,
+  not recovered inputs, keeps the speed clip exact: at top speed any larger acceleration
+  gives the same state and the filter learns nothing from it, as it should.
+- **Not a GNE agent**: a hypothesis whose input is the posterior-mean prediction with a broad
+  input noise (``other_input_noise``). An opponent that ignores the coupling (the
+  opponent-blind MPC) drives the probability of this hypothesis, :attr:`p_other`, up once
+  the collision rows are active, and leaves the grid posterior near where it was.
+- **Forgetting**: before every update the belief is mixed with the prior,
+  ``p <- (1 - h) p + h prior`` with ``h = switch_rate`` per step (a Markov switch model), so
+  a switched opponent is followed, and a belief drifts back toward the prior without
+  information.
+
+Per step the filter reports what it learned: :attr:`last_information` is the
+Kullback-Leibler divergence (nats) of the alpha posterior from its prediction;
+:attr:`informative` latches once a step carried more than ``INFORMATIVE_NATS``.
+Units: SI; alpha is dimensionless, intervals are in alpha (not log alpha).
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from gne_racing_env.checks import positive_float, positive_int
+from gne_racing_env.racing.game import GameConfig, RacingGame
+from gne_racing_env.racing.track import Track
+from gne_racing_env.racing.vehicle import Vehicle, VehicleParams
+
+from .base import CLOSED_LOOP_GAME, agent_game
+from .gne_mpc import GNEMPCAgent
+
+#: The prior's alpha range (log-uniform): the project's alpha range.
+ALPHA_RANGE = (0.02, 50.0)
+#: Collision multipliers at or below this count as inactive (the gate; solver noise is ~1e-16).
+SIGMA_INACTIVE = 1e-8
+#: A step that moved the alpha posterior by more than this (KL, nats) was informative.
+INFORMATIVE_NATS = 0.01
+#: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
+_FD_STEP = np.array([1e-4, 1e-5])
+#: Compared state components: v, e_psi, s, e_y.
+_COMPARED = [0, 1, 2, 3]
+
+
+class AlphaEstimator:
+    """Bayesian filter over ``log alpha`` of ``opponent`` (see the module docstring).
+
+    Args:
+        ego, opponent: our car and the opponent's (``car_i`` names of the game).
+        track, vehicle_params, config: the game the opponent is believed to play (as
+            :func:`~agents.base.agent_game`); ``game``: share an already built
+            :class:`RacingGame` instead (the other game arguments are then ignored).
+        grid_size: number of log-uniform grid points over ``alpha_range``.
+        alpha_range: ``(low, high)`` of the log-uniform prior.
+        switch_rate: probability per step (0.1 s) that the opponent re-draws its alpha from
+            the prior (the forgetting); 0 never forgets.
+        input_noise: ``(a, delta)`` standard deviations (m/s^2, rad) of the opponent's input
+            around the prediction of the right grid point (grid spacing, model mismatch).
+        observation_noise: ``(speed, heading, position)`` standard deviations (m/s, rad, m)
+            of the observed states; a small floor for exact observations.
+        p_other: prior probability that the opponent is not a GNE agent at all.
+        other_input_noise: ``(a, delta)`` standard deviations of that hypothesis's input.
+        outlier_rate: probability that one step's input of a GNE opponent is an outlier for
+            its own alpha (a fallback, another solution branch), scored with the broad model.
+        min_weight: while the collision rows are active, only the replicas with at least this
+            posterior weight solve (and the most probable one); the others take the prediction
+            of the nearest replica (in the grid) that solved, and are warm-started from the first
+            replica's solution. 0 solves them all.
+        substeps: RK4 sub-steps of the simulator the states come from (the env's 10).
+        tol, time_limit: the replicas' solver tolerance and per-solve wall limit (s), as the
+            opponent's :class:`GNEMPCAgent`.
+    """
+
+    def __init__(self, ego: str = "car_0", opponent: str = "car_1", track: Track | str = "L",
+                 vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
+                 game: RacingGame | None = None, config: GameConfig = CLOSED_LOOP_GAME, grid_size: int = 9,
+                 alpha_range: tuple[float, float] = ALPHA_RANGE, switch_rate: float = 0.02,
+                 input_noise: tuple[float, float] = (0.05, 0.003),
+                 observation_noise: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
+                 p_other: float = 0.05, other_input_noise: tuple[float, float] = (1.0, 0.1),
+                 outlier_rate: float = 0.05, min_weight: float = 0.02,
+                 substeps: int = 10, tol: float = 1e-6, time_limit: float = 0.5):
+        self.game = agent_game(track, 2, vehicle_params, config, game)
+        for name, car in (("ego", ego), ("opponent", opponent)):
+            if car not in self.game.players:
+                raise ValueError(f"{name} {car!r} is not a car of the game: {list(self.game.players)}")
+        if ego == opponent:
+            raise ValueError(f"ego and opponent must differ, both are {ego!r}")
+        self.ego, self.opponent = ego, opponent
+        low, high = (positive_float("alpha_range[0]", alpha_range[0]), positive_float("alpha_range[1]", alpha_range[1]))
+        if not low < high:
+            raise ValueError(f"alpha_range must be (low, high) with low < high, got {alpha_range!r}")
+        n = positive_int("grid_size", grid_size)
+        if n < 2:
+            raise ValueError(f"grid_size must be at least 2, got {n}")
+        if not 0.0 <= switch_rate < 1.0:
+            raise ValueError(f"switch_rate must be in [0, 1), got {switch_rate!r}")
+        for name, value in (("p_other", p_other), ("outlier_rate", outlier_rate)):
+            if not 0.0 < value < 1.0:
+                raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+        if not 0.0 <= min_weight < 1.0:
+            raise ValueError(f"min_weight must be in [0, 1), got {min_weight!r}")
+        self.outlier_rate, self.min_weight = float(outlier_rate), float(min_weight)
+        self.range = (low, high)
+        self.log_grid = np.linspace(np.log(low), np.log(high), n)
+        #: The grid of alphas (the opponent's factor over ours).
+        self.grid = np.exp(self.log_grid)
+        # cells of the piecewise-uniform density over log alpha: edges at the midpoints
+        self._edges = np.concatenate([[self.log_grid[0]], (self.log_grid[1:] + self.log_grid[:-1]) / 2,
+                                      [self.log_grid[-1]]])
+        widths = np.diff(self._edges)
+        #: Prior weights of the grid points (log-uniform over the range: cell widths).
+        self.prior = widths / widths.sum()
+        self.switch_rate, self.p_other_prior = float(switch_rate), float(p_other)
+        self._q = np.diag(np.square([positive_float("input_noise", v) for v in input_noise]))
+        self._q_other = np.diag(np.square([positive_float("other_input_noise", v) for v in other_input_noise]))
+        speed, heading, position = (positive_float("observation_noise", v) for v in observation_noise)
+        self._r = 2.0 * np.diag(np.square([speed, heading, position, position]))
+        params = self.game.vehicle_params[self.game.players.index(opponent)]
+        self._sim = Vehicle(self.game.track, params, self.game.dt, substeps)
+        self._low, self._high = params.input_low, params.input_high
+        self.replicas = [GNEMPCAgent(opponent, alpha=float(a), game=self.game, tol=tol, time_limit=time_limit)
+                         for a in self.grid]
+        self._started = False
+        self.update_times: list[float] = []
+        self.solves = 0
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """A new race: belief back to the prior, replicas' warm starts forgotten.
+
+        ``update_times`` and ``solves`` keep counting across races.
+        """
+        self.posterior = self.prior.copy()
+        self.p_other = self.p_other_prior
+        self._prev: dict[str, np.ndarray] | None = None
+        for replica in self.replicas:
+            replica.reset()
+        self.informative = False
+        self.last_information = 0.0
+        self.information: list[float] = []
+        self.last_predictions = np.full((len(self.grid), 2), np.nan)
+        self.last_gated = False
+        self._started = True
+
+    @property
+    def alpha(self) -> float:
+        """Point estimate of the opponent's alpha: the posterior geometric mean (1 at the default prior)."""
+        self._require_reset()
+        return float(np.exp(self._cell_means() @ self.posterior))
+
+    @property
+    def log_std(self) -> float:
+        """Posterior standard deviation of ``log alpha`` (piecewise-uniform cells)."""
+        self._require_reset()
+        lo, hi = self._edges[:-1], self._edges[1:]
+        second = (lo ** 2 + lo * hi + hi ** 2) / 3
+        mean = self._cell_means() @ self.posterior
+        return float(np.sqrt(max(second @ self.posterior - mean ** 2, 0.0)))
+
+    def interval(self, level: float = 0.9) -> tuple[float, float]:
+        """Central ``level`` credible interval ``(low, high)`` of alpha.
+
+        The posterior is a density uniform in ``log alpha`` within each grid point's cell
+        (edges halfway between grid points, the end cells ending at the range); at the prior
+        this is the log-uniform prior's interval, e.g. ``(0.0295, 33.9)`` for 0.9 over
+        ``[0.02, 50]``.
+        """
+        self._require_reset()
+        if not 0.0 < level < 1.0:
+            raise ValueError(f"level must be in (0, 1), got {level!r}")
+        cdf = np.concatenate([[0.0], np.cumsum(self.posterior)])
+        tails = [(1 - level) / 2, (1 + level) / 2]
+        return tuple(float(np.exp(np.interp(t, cdf, self._edges))) for t in tails)
+
+    def _cell_means(self) -> np.ndarray:
+        return (self._edges[:-1] + self._edges[1:]) / 2
+
+    def _require_reset(self) -> None:
+        if not self._started:
+            raise ValueError("AlphaEstimator: call reset() before update() or reading the estimate")
+
+    # ------------------------------------------------------------------ filtering
+    def update(self, states: Mapping) -> float:
+        """Take the cars' 6-states ``{car: [v, e_psi, s, e_y, X, Y]}`` after a reset or an env step.
+
+        The first call after :meth:`reset` only stores the states; every later one compares
+        the opponent's move since the previous call with each grid point's prediction.
+        Returns :attr:`last_information` (nats). Raises ``ValueError`` before :meth:`reset`,
+        for a missing or unknown car, or for non-finite or malformed states.
+        """
+        self._require_reset()
+        if not isinstance(states, Mapping):
+            raise ValueError(f"states must be a dict {{car: 6-state}}, got {type(states).__name__}")
+        try:
+            x = self.game.unwrap(states)
+        except KeyError as exc:
+            raise ValueError(f"AlphaEstimator.update: {exc.args[0]}") from None
+        start = time.process_time()
+        prev, self._prev = self._prev, x
+        self.last_information = 0.0
+        if prev is not None:
+            self._filter(prev, x)
+        self.update_times.append(time.process_time() - start)
+        return self.last_information
+
+    def _filter(self, prev: dict[str, np.ndarray], x: dict[str, np.ndarray]) -> None:
+        predictions = self._predict(prev)
+        self.last_predictions = predictions
+        loglik, loglik_other = self._loglik(prev[self.opponent], x[self.opponent], predictions)
+        # forgetting: the opponent may have re-drawn its alpha (and its kind) from the prior
+        h = self.switch_rate
+        belief = (1 - self.p_other) * self.posterior
+        belief = (1 - h) * belief + h * (1 - self.p_other_prior) * self.prior
+        other = (1 - h) * self.p_other + h * self.p_other_prior
+        predicted = belief / belief.sum()
+        with np.errstate(divide="ignore"):
+            log_joint = np.log(belief) + loglik
+        log_other = np.log(other) + loglik_other
+        top = log_joint.max()
+        self.posterior = np.exp(log_joint - top)
+        self.posterior /= self.posterior.sum()
+        log_grid_total = top + np.log(np.sum(np.exp(log_joint - top)))
+        self.p_other = float(1.0 / (1.0 + np.exp(log_grid_total - log_other)))
+        nonzero = self.posterior > 0
+        self.last_information = float(np.sum(self.posterior[nonzero]
+                                              * np.log(self.posterior[nonzero] / predicted[nonzero])))
+        self.information.append(self.last_information)
+        self.informative |= self.last_information > INFORMATIVE_NATS
+
+    def _predict(self, prev: dict[str, np.ndarray]) -> np.ndarray:
+        """Every replica's input ``(K, 2)`` at the previous states, the gate first (module docstring)."""
+        first = int(np.argmax(self.posterior))
+        pilot = self.replicas[first]
+        u = np.full((len(self.replicas), 2), np.nan)
+        u[first] = pilot.act(prev)
+        self.solves += 1
+        sol = pilot.last_solution
+        self.last_gated = bool(pilot.stats.last_status == "solved" and sol is not None
+                               and np.max(sol.solution.sigma, initial=0.0) <= SIGMA_INACTIVE)
+        for k, replica in enumerate(self.replicas):
+            if k == first:
+                continue
+            if self.last_gated:
+                u[k] = u[first]
+            elif self.posterior[k] >= self.min_weight:
+                u[k] = replica.act(prev)
+                self.solves += 1
+                continue
+            # the pilot's solution is the next warm start of the replicas that did not solve:
+            # continuation in the factors from the current state
+            replica.last_solution = sol
+        solved = np.flatnonzero(np.isfinite(u[:, 0]))
+        nearest = solved[np.argmin(np.abs(np.arange(len(u))[:, None] - solved[None, :]), axis=1)]
+        return u[nearest]
+
+    def _loglik(self, prev: np.ndarray, observed: np.ndarray, predictions: np.ndarray):
+        """Gaussian log-likelihoods of the observed next state under each prediction and under "other"."""
+        k = len(predictions)
+        u = np.clip(predictions, self._low, self._high)
+        u_other = self.posterior @ u
+        inputs = np.vstack([u, u_other[None, :]])
+        m = len(inputs)
+        steps = np.concatenate([inputs, inputs + [_FD_STEP[0], 0.0], inputs + [0.0, _FD_STEP[1]]])
+        nxt = self._sim.step(np.tile(prev, (3 * m, 1)), steps)
+        base = nxt[:m][:, _COMPARED]
+        jac = np.stack([(nxt[m:2 * m][:, _COMPARED] - base) / _FD_STEP[0],
+                        (nxt[2 * m:][:, _COMPARED] - base) / _FD_STEP[1]], axis=2)  # (m, 4, 2)
+        residual = observed[_COMPARED] - base
+        residual[:, 2] = [self.game.track.signed_gap(observed[2], s) if self.game.track.closed else observed[2] - s
+                          for s in base[:, 2]]
+        q = np.concatenate([np.repeat(self._q[None], k, axis=0), self._q_other[None]])
+        cov = self._r + jac @ q @ jac.transpose(0, 2, 1)
+        sol = np.linalg.solve(cov, residual[:, :, None])[:, :, 0]
+        _, logdet = np.linalg.slogdet(cov)
+        loglik = -0.5 * (np.sum(residual * sol, axis=1) + logdet)
+        other = float(loglik[k])
+        # a step's input may be an outlier for the right alpha (a fallback, another solution
+        # branch): each grid point's likelihood is a mixture with the broad one
+        robust = np.logaddexp(np.log1p(-self.outlier_rate) + loglik[:k], np.log(self.outlier_rate) + other)
+        return robust, other

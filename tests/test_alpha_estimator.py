@@ -1,0 +1,112 @@
+"""AlphaEstimator: recovers a known alpha, stays at the prior without interaction, follows a switch, bad inputs.
+
+Scripted races on the L track's first straight: a normalized GNE-MPC ego (car_0) beside and
+behind a slower GNE-MPC opponent (car_1), so the collision rows are active from the first
+step. A 5-point grid over [0.02, 50] (0.02, 0.141, 1, 7.07, 50) keeps the tests fast; the
+opponent plays grid alphas, whose replicas reproduce its solves.
+"""
+import numpy as np
+import pytest
+
+from agents import AlphaEstimator, GNEMPCAgent
+from gne_racing_env import parallel_env
+from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.track import make_track
+from agents.base import CLOSED_LOOP_GAME
+
+GRID = np.exp(np.linspace(np.log(0.02), np.log(50.0), 5))
+#: Side by side on the first straight, the ego 0.45 m behind and faster: interacting at once.
+CLOSE = {"car_0": [2.2, 0.0, 0.2, -0.12], "car_1": [1.6, 0.0, 0.65, 0.08]}
+#: The opponent 5 m ahead: the collision rows stay inactive for the whole race.
+FAR = {"car_0": [1.5, 0.0, 0.2, -0.12], "car_1": [1.5, 0.0, 5.2, 0.08]}
+
+
+@pytest.fixture(scope="module")
+def game():
+    return RacingGame(make_track("L"), config=CLOSED_LOOP_GAME)
+
+
+def run(game, start, alphas, steps):
+    """Race ``steps`` steps, the opponent playing ``alphas[t]`` at step t; the estimator's trace."""
+    env = parallel_env(track="L", n_cars=2)
+    ego = GNEMPCAgent("car_0", alpha=1.0, game=game)
+    opponent = GNEMPCAgent("car_1", alpha=alphas[0], game=game)
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5)
+    env.reset(options={"initial_states": start})
+    est.reset()
+    est.update(env.states)
+    trace = []
+    for t in range(steps):
+        opponent.alpha = alphas[t]
+        states = env.states
+        env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
+        est.update(env.states)
+        trace.append((est.alpha, est.interval(0.9), est.last_information, est.informative))
+    return est, trace
+
+
+def test_the_grid_and_the_prior_are_log_uniform_over_the_range(game):
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5)
+    est.reset()
+    np.testing.assert_allclose(est.grid, GRID)
+    np.testing.assert_allclose(est.prior, [1 / 8, 1 / 4, 1 / 4, 1 / 4, 1 / 8])
+    assert est.alpha == pytest.approx(1.0)                       # geometric mean of [0.02, 50]
+    low, high = est.interval(0.9)                                # log-uniform quantiles 5% and 95%
+    assert low == pytest.approx(0.02 * 2500 ** 0.05) and high == pytest.approx(0.02 * 2500 ** 0.95)
+    assert est.log_std == pytest.approx(np.log(2500) / np.sqrt(12))
+    assert not est.informative
+
+
+def test_recovers_a_known_alpha_in_an_interacting_race(game):
+    est, trace = run(game, CLOSE, [GRID[1]] * 6, 6)
+    alpha, (low, high), first_information, informative = trace[0]
+    assert informative and first_information > 0.5              # the first step already told it most
+    for alpha, (low, high), _, _ in trace:
+        assert low <= GRID[1] <= high and high < 1.0             # the interval holds it and excludes the prior mean
+        assert abs(np.log(alpha / GRID[1])) < 0.4
+    assert est.posterior.argmax() == 1 and est.posterior[1] > 0.9
+    assert est.p_other < 0.01                                    # it is a GNE agent
+
+
+def test_stays_at_the_prior_without_interaction(game):
+    est, trace = run(game, FAR, [GRID[1]] * 5, 5)
+    assert not est.informative and est.last_gated
+    assert all(info == pytest.approx(0.0, abs=1e-12) for _, _, info, _ in trace)
+    np.testing.assert_allclose(est.posterior, est.prior, atol=1e-12)
+    assert est.alpha == pytest.approx(1.0)
+    assert est.interval(0.9) == pytest.approx((0.02 * 2500 ** 0.05, 0.02 * 2500 ** 0.95))
+    assert est.solves == 5                                       # one gate solve per step, no grid
+
+
+def test_follows_a_switch_from_aggressive_to_yielding(game):
+    est, trace = run(game, CLOSE, [GRID[1]] * 8 + [GRID[3]] * 8, 16)
+    alpha, (low, high), _, _ = trace[7]
+    assert low <= GRID[1] <= high and alpha < 0.3                # aggressive before the switch
+    alpha, (low, high), _, _ = trace[-1]
+    assert alpha > 1.0 and low > GRID[1]                         # yielding after it, the old alpha excluded
+
+
+def test_bad_inputs_raise_value_errors(game):
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5)
+    with pytest.raises(ValueError, match="reset"):
+        est.update({car: np.r_[state, 0.0, 0.0] for car, state in FAR.items()})
+    with pytest.raises(ValueError, match="reset"):
+        est.alpha
+    env = parallel_env(track="L", n_cars=2)
+    env.reset(options={"initial_states": FAR})
+    est.reset()
+    states = env.states
+    bad = {car: x.copy() for car, x in states.items()}
+    bad["car_1"][3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        est.update(bad)
+    with pytest.raises(ValueError, match="car_1"):
+        est.update({"car_0": states["car_0"]})
+    with pytest.raises(ValueError, match="dict"):
+        est.update([states["car_0"], states["car_1"]])
+    with pytest.raises(ValueError, match="level"):
+        est.interval(1.0)
+    for kwargs in ({"opponent": "car_7"}, {"opponent": "car_0"}, {"grid_size": 1}, {"alpha_range": (5, 1)},
+                   {"switch_rate": 1.0}, {"input_noise": (0.0, 0.01)}, {"p_other": 0.0}):
+        with pytest.raises(ValueError):
+            AlphaEstimator(**{"ego": "car_0", "opponent": "car_1", "game": game, **kwargs})
