@@ -42,7 +42,9 @@ stopped obstacles; finished cars leave it. **Truncation**: all live cars after `
         ``X, Y`` of a 6-state must match the Frenet pose within 1 mm.
     ``scenario``: ``"grid"`` (default: deterministic staggered grid), ``"paper_mc"`` (the
         paper's random Monte Carlo start, two cars; create the env with
-        ``v_max=PAPER_MC_V_MAX``) or ``"reliability"`` (the solver study's random start).
+        ``v_max=PAPER_MC_V_MAX``), ``"reliability"`` (the solver study's random start) or
+        ``"corner"`` (two cars nearly side by side, equal speeds, 1-2 m before a turn, lateral
+        offsets random: :func:`~gne_racing_env.racing.scenarios.sample_corner`; two cars).
     ``allow_contact``: accept a start with cars in contact (default ``False``: ``ValueError``);
         ``info["contact"]`` reports it and the cars terminate at their first step if they
         still touch. Starts off the track, non-finite or with ``v`` outside ``[0, v_max]``

@@ -1,4 +1,5 @@
-"""Start-state samplers for races (``docs/racing.md``): the paper's Monte Carlo start, the solver study, a grid.
+"""Start-state samplers for races (``docs/racing.md``): the paper's Monte Carlo start, the solver study, a
+corner start (two cars side by side before a turn), a grid.
 
 Every sampler returns ``{agent: state}`` with full states ``[v, e_psi, s, e_y, X, Y]``
 (``s`` unwrapped: a car behind the start line of a loop has ``s < 0``), agents named
@@ -15,12 +16,15 @@ from .contact import ContactModel
 from .track import Track
 from .vehicle import VehicleParams
 
-__all__ = ["PAPER_MC_V_MAX", "sample_paper_mc", "sample_reliability_start", "grid_start", "SCENARIOS",
-           "start_is_clear"]
+__all__ = ["PAPER_MC_V_MAX", "sample_paper_mc", "sample_reliability_start", "sample_corner", "corner_turns",
+           "grid_start", "SCENARIOS", "start_is_clear"]
 
 #: Top speeds (m/s) of the paper's Monte Carlo: ``car_0`` the trailing faster ego, ``car_1`` the opponent.
 PAPER_MC_V_MAX = (3.0, 2.85)
 _MAX_RESAMPLES = 1000
+#: Smallest centre distance (m) of a corner start: the closed-loop agents' collision distance
+#: (0.45 m, ``agents.base.CLOSED_LOOP_D_SAFE``) plus 1 cm, so that their games are feasible at once.
+CORNER_MIN_DISTANCE = 0.46
 
 
 def _state(track: Track, v: float, s: float, e_y: float, e_psi: float = 0.0) -> np.ndarray:
@@ -63,7 +67,7 @@ def start_is_clear(track: Track, states, params=VehicleParams()) -> bool:
 def _sample_until_clear(track, draw):
     for _ in range(_MAX_RESAMPLES):
         states = draw()
-        if start_is_clear(track, states):
+        if states is not None and start_is_clear(track, states):
             return states
     raise ValueError(f"no clear start found in {_MAX_RESAMPLES} draws on track {track.name!r}")
 
@@ -108,6 +112,58 @@ def sample_reliability_start(track: Track, rng: np.random.Generator) -> dict[str
     return _sample_until_clear(track, draw)
 
 
+def corner_turns(track: Track, approach: float = 2.2) -> list[float]:
+    """Arc lengths (m) where a turn begins after at least ``approach`` m of straight.
+
+    A turn is a curved segment whose predecessor is a straight; the straight run before it
+    (contiguous straight segments, across the start line on a loop) must be ``approach``
+    long, so that a corner start (:func:`sample_corner`) lies on the straight. The L track
+    has two: its first left turn (2.251 m, 3.16 m of straight before it) and its last
+    (14.638 m, 2.25 m of straight); ``curve`` one (3 m); ``straight`` none.
+    """
+    turns, k = [], len(track.segments)
+    for i in range(k):
+        if track.segments[i, 1] == 0 or (i == 0 and not track.closed):
+            continue
+        run, j = 0.0, i - 1
+        while (j >= 0 or track.closed) and track.segments[j % k, 1] == 0 and run < approach:
+            run += track.segments[j % k, 0]
+            j -= 1
+        if run >= approach:
+            turns.append(float(track.s_start[i]))
+    return turns
+
+
+def sample_corner(track: Track, rng: np.random.Generator,
+                  min_distance: float = CORNER_MIN_DISTANCE) -> dict[str, np.ndarray]:
+    """Two cars nearly side by side, at equal speeds, 1-2 m before a turn (the contested corner).
+
+    A turn of :func:`corner_turns` is drawn uniformly; the pair's mean ``s`` is
+    ``U[1, 2]`` m before it, ``car_0``'s ``s`` ahead of ``car_1``'s by ``U[-l/2, l/2]`` (``l``
+    the car length, 0.37 m: within half a car length), both speeds ``v ~ U[1.5, 2]`` m/s,
+    ``e_psi = 0``; one car (a fair coin) on the left, the other on the right, each
+    ``|e_y| ~ U[0.15, 0.40]`` m. Resampled until the centres are ``min_distance`` apart and
+    the start is clear. Use with equal top speeds (the env's default). ``ValueError`` on a
+    track without such a turn (``straight``).
+    """
+    turns = corner_turns(track)
+    if not turns:
+        raise ValueError(f"track {track.name!r} has no turn after a 2.2 m straight for the corner scenario")
+    half_length = VehicleParams().length / 2
+
+    def draw():
+        turn = turns[int(rng.integers(len(turns)))]
+        mid, offset, v = turn - rng.uniform(1.0, 2.0), rng.uniform(-half_length, half_length), rng.uniform(1.5, 2.0)
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        car_0 = _state(track, v, mid + offset / 2, side * rng.uniform(0.15, 0.40))
+        car_1 = _state(track, v, mid - offset / 2, -side * rng.uniform(0.15, 0.40))
+        if np.hypot(*(car_0[4:6] - car_1[4:6])) < min_distance:
+            return None
+        return {"car_0": car_0, "car_1": car_1}
+
+    return _sample_until_clear(track, draw)
+
+
 def grid_start(track: Track, n_cars: int, spacing: float = 0.6, v: float = 1.0) -> dict[str, np.ndarray]:
     """A deterministic staggered grid: ``car_0`` in front at ``s = 0.5 + (n-1) spacing`` m,
     each next car ``spacing`` m behind, alternating ``e_y = +H/3`` and ``-H/3``, speed ``v``."""
@@ -122,6 +178,7 @@ SCENARIOS = {
     "grid": lambda track, rng, n_cars: grid_start(track, n_cars),
     "paper_mc": lambda track, rng, n_cars: sample_paper_mc(track, rng),
     "reliability": lambda track, rng, n_cars: sample_reliability_start(track, rng),
+    "corner": lambda track, rng, n_cars: sample_corner(track, rng),
 }
 #: Scenarios defined for two cars only.
-TWO_CAR_SCENARIOS = ("paper_mc", "reliability")
+TWO_CAR_SCENARIOS = ("paper_mc", "reliability", "corner")
