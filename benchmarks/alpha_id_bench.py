@@ -1,0 +1,198 @@
+"""How well :class:`agents.AlphaEstimator` reads an opponent's alpha in closed-loop races.
+
+A normalized GNE-MPC ego (``car_0``) races an opponent (``car_1``) from the paper's
+Monte Carlo starts (``paper_mc``, top speeds ``PAPER_MC_V_MAX``), 6 s races (60 steps of
+0.1 s). Opponent kinds, every kind from the same starts (seeds ``--seed .. --seed + N - 1``):
+
+- GNE-MPC with a known alpha in {0.05, 0.2, 1, 5, 20} (its factor over the ego's);
+- ``switching``: GNE-MPC that starts aggressive (alpha ~ logU[0.05, 0.3]) and turns yielding
+  (logU[3, 20]) or the reverse, at a step drawn from 30-70% of the race
+  (:func:`agents.opponents.sample_opponent`);
+- ``blind``: the opponent-blind MPC, which is not a GNE agent (no true alpha).
+
+Two estimators watch every race: one fed the exact states, one fed noisy states (1 cm on
+``s`` and ``e_y`` -- i.e. on positions --, 0.01 rad on ``e_psi``; speed exact), each with
+the matching observation noise (and, noisy, a larger input noise: :data:`NOISY_INPUT_NOISE`). Per estimator and opponent kind:
+
+- ``informative``: share of races that ever became informative (``est.informative``);
+- ``err@0.5/1/2 s``: median ``|log alpha_hat - log alpha|`` once the race has had 5 / 10 / 20
+  steps of *interaction* (steps at which the collision rows were active at the estimator's
+  first solve, i.e. its gate was open), over the races that got that far (count in brackets);
+- ``cover@1 s``: share of those races whose 90% interval contains the true alpha at 1 s;
+- ``switch delay``: seconds of interaction after the switch until the estimate is nearer (in
+  log) to the new alpha than to the old one; median over the switches that got detected,
+  and how many did;
+- ``update ms``: CPU time per ``update`` (``time.process_time``), mean and p99;
+- for the blind MPC: the final ``p_other`` (probability of "not a GNE agent") and the final
+  alpha estimate, medians.
+
+Targets (issue 14): err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detected within 1 s
+of interaction; update mean <= 3 ms.
+
+    python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from agents import EGO, OPPONENT, GNEMPCAgent, agent_game
+from agents.alpha_estimator import AlphaEstimator
+from agents.opponents import Opponent, OpponentSpec, sample_opponent
+from gne_racing_env import parallel_env
+from gne_racing_env.racing import PAPER_MC_V_MAX
+
+ALPHAS = (0.05, 0.2, 1.0, 5.0, 20.0)
+STEPS = 60
+CHECKPOINTS = {"0.5 s": 5, "1 s": 10, "2 s": 20}
+POSITION_NOISE, HEADING_NOISE = 0.01, 0.01
+#: The noisy estimator's input noise ``(a, delta)``: its replicas solve from noisy states, and
+#: measured on paper_mc seeds 1-2 (alpha 1, 80 steps) a replica's steering then differs from the
+#: opponent's by 0.042 rad (standard deviation; median 0.012, p90 0.068), acceleration by 0.003.
+NOISY_INPUT_NOISE = (0.05, 0.04)
+
+
+def noisy(track, states: dict, rng: np.random.Generator) -> dict:
+    """States with ``N(0, 1 cm)`` on ``s`` and ``e_y``, ``N(0, 0.01 rad)`` on ``e_psi``; ``X, Y`` recomputed."""
+    out = {}
+    for car, x in states.items():
+        y = np.array(x, dtype=float)
+        y[1] += rng.normal(0.0, HEADING_NOISE)
+        y[2] += rng.normal(0.0, POSITION_NOISE)
+        y[3] += rng.normal(0.0, POSITION_NOISE)
+        X, Y, _ = track.frenet_to_global(y[2], y[3])
+        y[4], y[5] = float(X), float(Y)
+        out[car] = y
+    return out
+
+
+def race(env, ego, opponent, estimators, seed: int) -> dict:
+    """One race; per estimator the trace of (true alpha, estimate, interval, interaction, information)."""
+    ego.reset()
+    opponent.reset()
+    env.reset(seed=seed, options={"scenario": "paper_mc"})
+    rng = np.random.default_rng(10_000 + seed)
+    traces = {name: [] for name in estimators}
+    observed = {"exact": env.states}
+    observed["noisy"] = noisy(env.track, observed["exact"], rng)
+    for name, est in estimators.items():
+        est.reset()
+        est.update(observed[name])
+    for step in range(STEPS):
+        states = env.states
+        truth = opponent.spec.alpha_at(step)
+        env.step({EGO: ego.act(states), OPPONENT: opponent.act(states)})
+        observed = {"exact": env.states}
+        observed["noisy"] = noisy(env.track, observed["exact"], rng)
+        for name, est in estimators.items():
+            est.update(observed[name])
+            traces[name].append((truth, est.alpha, *est.interval(0.9), not est.last_gated, est.last_information,
+                                 est.update_times[-1], est.informative, est.p_other))
+        if not env.agents:
+            break
+    return traces
+
+
+def score(traces: list[list[tuple]], switch_steps: list[int | None]) -> dict:
+    """The table's numbers for one estimator and one opponent kind (see the module docstring)."""
+    out = {"races": len(traces), "informative": float(np.mean([any(t[7] for t in tr) for tr in traces]))}
+    for label, need in CHECKPOINTS.items():
+        errors, covered = [], []
+        for tr in traces:
+            seen = np.cumsum([t[4] for t in tr])
+            hit = np.flatnonzero(seen >= need)
+            if hit.size and np.isfinite(tr[hit[0]][0]):
+                truth, est, lo, hi = tr[hit[0]][:4]
+                errors.append(abs(np.log(est) - np.log(truth)))
+                covered.append(lo <= truth <= hi)
+        out[f"err@{label}"] = float(np.median(errors)) if errors else None
+        out[f"n@{label}"] = len(errors)
+        out[f"cover@{label}"] = float(np.mean(covered)) if covered else None
+    delays, switches = [], 0
+    for tr, at in zip(traces, switch_steps):
+        if at is None or at >= len(tr):
+            continue
+        switches += 1
+        before, after = np.log(tr[at - 1][0]), np.log(tr[at][0])
+        interaction = 0
+        for t in tr[at:]:
+            interaction += t[4]
+            if abs(np.log(t[1]) - after) < abs(np.log(t[1]) - before):
+                delays.append(interaction * 0.1)
+                break
+    out["switches"], out["detected"] = switches, len(delays)
+    out["switch_delay_s"] = float(np.median(delays)) if delays else None
+    times = np.array([t[6] for tr in traces for t in tr]) * 1e3
+    out["update_ms_mean"], out["update_ms_p99"] = float(times.mean()), float(np.percentile(times, 99))
+    out["p_other_final"] = float(np.median([tr[-1][8] for tr in traces]))
+    out["alpha_final"] = float(np.median([tr[-1][1] for tr in traces]))
+    return out
+
+
+def _fmt(value, spec="{:.2f}"):
+    return "–" if value is None else spec.format(value)
+
+
+def table(results: dict) -> str:
+    rows = ["| observations | opponent | races | informative | err@0.5 s | err@1 s | err@2 s | cover@1 s "
+            "| switches detected, median delay | p_other, alpha_hat at the end | update ms mean / p99 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for obs, kinds in results.items():
+        for kind, r in kinds.items():
+            errs = [f"{_fmt(r[f'err@{c}'])} ({r[f'n@{c}']})" for c in CHECKPOINTS]
+            switch = f"{r['detected']}/{r['switches']}, {_fmt(r['switch_delay_s'], '{:.1f} s')}" if r["switches"] else "–"
+            rows.append(f"| {obs} | {kind} | {r['races']} | {r['informative']:.0%} | {' | '.join(errs)} "
+                        f"| {_fmt(r['cover@1 s'], '{:.0%}')} | {switch} | {r['p_other_final']:.2f}, "
+                        f"{r['alpha_final']:.2g} | {r['update_ms_mean']:.1f} / {r['update_ms_p99']:.0f} |")
+    return "\n".join(rows)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--races", type=int, default=100, help="starts per opponent kind (default 100)")
+    parser.add_argument("--seed", type=int, default=0, help="first start seed")
+    parser.add_argument("--json", help="write the results (and the settings) to this JSON file")
+    args = parser.parse_args(argv)
+    if args.races < 1:
+        parser.error("--races must be at least 1")
+
+    env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
+    game = agent_game(env.track, 2, env.params)
+    game.mcp.wait_compiled()
+    ego = GNEMPCAgent(EGO, alpha=1.0, game=game)
+    opponent = Opponent(OPPONENT, env.track, env.params, game=game)
+    estimators = {"exact": AlphaEstimator(EGO, OPPONENT, game=game),
+                  "noisy": AlphaEstimator(EGO, OPPONENT, game=game, input_noise=NOISY_INPUT_NOISE,
+                                          observation_noise=(1e-3, HEADING_NOISE, POSITION_NOISE))}
+    kinds = {f"alpha = {a:g}": OpponentSpec("normalized", a, a) for a in ALPHAS}
+    kinds["switching"] = None
+    kinds["blind"] = OpponentSpec("blind")
+    switch_rng = np.random.default_rng(args.seed)
+    collected = {obs: {kind: [] for kind in kinds} for obs in estimators}
+    switch_at = {kind: [] for kind in kinds}
+    started = time.perf_counter()
+    with tqdm(total=args.races * len(kinds), desc="races") as bar:
+        for i in range(args.races):
+            for kind, spec in kinds.items():
+                spec = sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None else spec
+                opponent.set_spec(spec)
+                traces = race(env, ego, opponent, estimators, args.seed + i)
+                for obs in estimators:
+                    collected[obs][kind].append(traces[obs])
+                switch_at[kind].append(spec.switch_step)
+                bar.update()
+    results = {obs: {kind: score(collected[obs][kind], switch_at[kind]) for kind in kinds} for obs in estimators}
+    print(f"\n{args.races} paper_mc starts per opponent kind (seeds {args.seed}..{args.seed + args.races - 1}), "
+          f"6 s races, {time.perf_counter() - started:.0f} s wall\n")
+    print(table(results))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"races": args.races, "seed": args.seed, "steps": STEPS, "results": results}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
