@@ -8,7 +8,7 @@ opponent plays grid alphas, whose replicas reproduce its solves.
 import numpy as np
 import pytest
 
-from agents import AlphaEstimator, GNEMPCAgent
+from agents import AdaptiveGNEAgent, AlphaEstimator, GNEMPCAgent
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import make_track
@@ -110,3 +110,22 @@ def test_bad_inputs_raise_value_errors(game):
                    {"switch_rate": 1.0}, {"input_noise": (0.0, 0.01)}, {"p_other": 0.0}):
         with pytest.raises(ValueError):
             AlphaEstimator(**{"ego": "car_0", "opponent": "car_1", "game": game, **kwargs})
+
+
+def test_the_adaptive_agent_answers_the_estimate_with_consistent_beliefs(game):
+    env = parallel_env(track="L", n_cars=2)
+    agent = AdaptiveGNEAgent("car_0", "car_1", game=game, estimator_options={"grid_size": 5})
+    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game)
+    env.reset(options={"initial_states": CLOSE})
+    agent.reset()
+    for _ in range(4):
+        states = env.states
+        env.step({"car_0": agent.act(states), "car_1": opponent.act(states)})
+    assert [h["alpha"] for h in agent.history][0] == 1.0          # nothing known at the start: normalized
+    last = agent.history[-1]
+    assert last["informative"] and last["low"] <= GRID[1] <= last["high"]
+    assert agent.alpha == pytest.approx(1.0 / last["alpha_hat"])   # consistent: ours = 1 / theirs
+    assert agent.alpha > 3.0                                       # it yields to the aggressive opponent
+    assert agent.factors == {"car_0": agent.alpha, "car_1": 1.0}
+    agent.reset()
+    assert agent.alpha == 1.0 and agent.history == [] and not agent.estimator.informative
