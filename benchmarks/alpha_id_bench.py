@@ -30,11 +30,14 @@ Targets (issue 14): err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detecte
 of interaction; update mean <= 3 ms.
 
     python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--json out.json]
+
+Ctrl-C (or SIGTERM) stops the run and scores the starts whose races (every opponent kind) are finished.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import time
 
 import numpy as np
@@ -151,6 +154,10 @@ def table(results: dict) -> str:
     return "\n".join(rows)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--races", type=int, default=100, help="starts per opponent kind (default 100)")
@@ -174,24 +181,33 @@ def main(argv=None):
     switch_rng = np.random.default_rng(args.seed)
     collected = {obs: {kind: [] for kind in kinds} for obs in estimators}
     switch_at = {kind: [] for kind in kinds}
-    started = time.perf_counter()
-    with tqdm(total=args.races * len(kinds), desc="races") as bar:
-        for i in range(args.races):
-            for kind, spec in kinds.items():
-                spec = sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None else spec
-                opponent.set_spec(spec)
-                traces = race(env, ego, opponent, estimators, args.seed + i)
-                for obs in estimators:
-                    collected[obs][kind].append(traces[obs])
-                switch_at[kind].append(spec.switch_step)
-                bar.update()
+    started, done = time.perf_counter(), 0
+    signal.signal(signal.SIGTERM, _interrupt)  # a background run (SIGINT ignored) stops on SIGTERM
+    try:  # Ctrl-C (SIGINT) stops after the finished starts and scores them
+        with tqdm(total=args.races * len(kinds), desc="races") as bar:
+            for i in range(args.races):
+                traces = {}
+                for kind, spec in kinds.items():
+                    spec = sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None else spec
+                    opponent.set_spec(spec)
+                    traces[kind] = (race(env, ego, opponent, estimators, args.seed + i), spec.switch_step)
+                    bar.update()
+                for kind, (trace, switch_step) in traces.items():
+                    for obs in estimators:
+                        collected[obs][kind].append(trace[obs])
+                    switch_at[kind].append(switch_step)
+                done += 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: scoring the {done} finished starts")
+    if not done:
+        return
     results = {obs: {kind: score(collected[obs][kind], switch_at[kind]) for kind in kinds} for obs in estimators}
-    print(f"\n{args.races} paper_mc starts per opponent kind (seeds {args.seed}..{args.seed + args.races - 1}), "
+    print(f"\n{done} paper_mc starts per opponent kind (seeds {args.seed}..{args.seed + done - 1}), "
           f"6 s races, {time.perf_counter() - started:.0f} s wall\n")
     print(table(results))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"races": args.races, "seed": args.seed, "steps": STEPS, "results": results}, f, indent=1)
+            json.dump({"races": done, "seed": args.seed, "steps": STEPS, "results": results}, f, indent=1)
 
 
 if __name__ == "__main__":
