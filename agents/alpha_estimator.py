@@ -252,8 +252,8 @@ class AlphaEstimator:
         log_grid_total = top + np.log(np.sum(np.exp(log_joint - top)))
         self.p_other = float(1.0 / (1.0 + np.exp(log_grid_total - log_other)))
         nonzero = self.posterior > 0
-        self.last_information = float(np.sum(self.posterior[nonzero]
-                                              * np.log(self.posterior[nonzero] / predicted[nonzero])))
+        kl = np.sum(self.posterior[nonzero] * np.log(self.posterior[nonzero] / predicted[nonzero]))
+        self.last_information = max(float(kl), 0.0)  # KL >= 0; rounding gives -1e-17
         self.information.append(self.last_information)
         self.informative |= self.last_information > INFORMATIVE_NATS
 
