@@ -129,3 +129,14 @@ def test_the_adaptive_agent_answers_the_estimate_with_consistent_beliefs(game):
     assert agent.factors == {"car_0": agent.alpha, "car_1": 1.0}
     agent.reset()
     assert agent.alpha == 1.0 and agent.history == [] and not agent.estimator.informative
+
+
+def test_the_adaptive_agent_is_an_agent_kind_of_the_races():
+    from gne_racing_env.study.race import make_agent, make_race_env, run_race
+    env = make_race_env("L", steps=3)
+    agent = make_agent("adaptive", "car_0", env.track, 0.05, env.params)
+    assert isinstance(agent, AdaptiveGNEAgent) and agent.estimator.opponent == "car_1" and agent.alpha == 1.0
+    opponent = make_agent("gne", "car_1", env.track, 1.0, env.params)
+    result = run_race(env, {"car_0": agent, "car_1": opponent}, FAR, steps=3)
+    assert result.steps == 3 and result.failures["car_0"] == 0 and len(agent.history) == 3
+    assert all(h["alpha"] == 1.0 and not h["informative"] for h in agent.history)   # apart: nothing learned

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents import EGO, OPPONENT, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent
+from agents import EGO, OPPONENT, AdaptiveGNEAgent, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent
 
 from ..checks import positive_int
 from ..envs import parallel_env
@@ -105,19 +105,23 @@ def _counters(agent) -> tuple[int, int, list[float]]:
             list(getattr(stats, "solve_times", [])))
 
 
-AGENT_KINDS = ("gne", "blind", "ibr", "meta")
+AGENT_KINDS = ("gne", "blind", "ibr", "meta", "adaptive")
 
 
 def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
     ``ibr`` (iterated best response) or ``meta`` (GNE-MPC whose alpha comes from the shipped
-    policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told).
-    The baselines and ``meta`` ignore ``alpha``."""
+    policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told) or
+    ``adaptive`` (:class:`agents.AdaptiveGNEAgent`: its alpha answers its estimate of the
+    other car's). The baselines, ``meta`` and ``adaptive`` ignore ``alpha``."""
     if kind == "meta":
         other = OPPONENT if agent_id == EGO else EGO
         return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,
                               vehicle_params=vehicle_params)
 
+    if kind == "adaptive":
+        return AdaptiveGNEAgent(agent_id, OPPONENT if agent_id == EGO else EGO, track=track,
+                                vehicle_params=vehicle_params)
     if kind == "gne":
         return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)
     if kind == "blind":
