@@ -98,6 +98,15 @@ class AlphaEstimator:
         substeps: RK4 sub-steps of the simulator the states come from (the env's 10).
         tol, time_limit: the replicas' solver tolerance and per-solve wall limit (s), as the
             opponent's :class:`GNEMPCAgent`.
+
+    Attributes (diagnostics; set by :meth:`reset` and :meth:`update`):
+        grid, prior, posterior: the grid of alphas, the prior weights, the current weights
+        (given that the opponent is a GNE agent); p_other: probability that it is not;
+        last_information / information: KL (nats) of the latest / every update;
+        last_gated: whether the latest update was one gate solve (collision rows inactive);
+        last_predictions: ``(K, 2)`` predicted opponent inputs of the latest update;
+        replicas: the grid's :class:`GNEMPCAgent`; solves: replica solves so far;
+        update_times: CPU seconds of every :meth:`update` (``time.process_time``).
     """
 
     def __init__(self, ego: str = "car_0", opponent: str = "car_1", track: Track | str = "L",
