@@ -4,6 +4,7 @@ The venv sees the dependencies of the development venv through a ``.pth`` line (
 but not the checkout: the package, its console script and the shipped alpha policy must all
 come from the wheel.
 """
+import os
 import shutil
 import subprocess
 import sys
@@ -14,6 +15,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The installed venv's environment: no PYTHONPATH, which would put a checkout before the wheel.
+CLEAN_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
 
 
 @pytest.fixture(scope="module")
@@ -53,12 +56,13 @@ def test_installed_package_runs_a_meta_race_outside_the_checkout(installed):
     code = ("import agents, gne_racing_env, importlib.util; from agents import MetaAlphaAgent; "
             "a = MetaAlphaAgent(); print(agents.__file__); print(gne_racing_env.__file__); "
             "print(importlib.util.find_spec('train')); print(a.k)")
-    run = subprocess.run([str(venv / "bin" / "python"), "-c", code], cwd=elsewhere, capture_output=True, text=True)
+    run = subprocess.run([str(venv / "bin" / "python"), "-c", code], cwd=elsewhere, capture_output=True, text=True,
+                         env=CLEAN_ENV)
     assert run.returncode == 0, run.stderr
     agents_file, package_file, train_spec, k = run.stdout.split()
     assert agents_file.startswith(str(venv)) and package_file.startswith(str(venv))
     assert train_spec == "None" and k == "5"
     race = subprocess.run([str(venv / "bin" / "gne-race"), "race", "--ego-agent", "meta", "--no-gif", "--steps", "3"],
-                          cwd=elsewhere, capture_output=True, text=True)
+                          cwd=elsewhere, capture_output=True, text=True, env=CLEAN_ENV)
     assert race.returncode == 0, race.stderr
     assert "ego meta" in race.stdout and "3 steps" in race.stdout

@@ -89,15 +89,21 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
 
 def _played(spec: tuple, agent) -> str:
     """``kind`` and the alpha the agent actually played: the given one (``gne``), the range and
-    geometric mean of a policy's picks (``meta``), none for agents without one."""
+    geometric mean of a policy's picks (``meta``) or of the adaptive rule's (``adaptive``), none
+    for agents without one."""
     kind, alpha = spec
     if kind == "gne":
         return f"gne alpha={alpha:g}"
-    picked = np.asarray(getattr(agent, "alphas", []), dtype=float)
-    if kind == "meta" and picked.size:
-        return (f"meta alpha {picked.min():.3g}-{picked.max():.3g} (geometric mean "
-                f"{float(np.exp(np.mean(np.log(picked)))):.3g}, picked by the policy)")
-    return kind
+    if kind == "meta":
+        picked, by = np.asarray(agent.alphas, dtype=float), "the policy"
+    elif kind == "adaptive":
+        picked, by = np.array([h["alpha"] for h in agent.history], dtype=float), "its estimate of the opponent"
+    else:
+        return kind
+    if not picked.size:
+        return kind
+    return (f"{kind} alpha {picked.min():.3g}-{picked.max():.3g} (geometric mean "
+            f"{float(np.exp(np.mean(np.log(picked)))):.3g}, picked by {by})")
 
 
 def _run_race(args: argparse.Namespace) -> int:

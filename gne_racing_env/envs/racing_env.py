@@ -49,7 +49,10 @@ requires; without it a crashed car leaves ``env.agents`` and the others race on.
         ``X, Y`` of a 6-state must match the Frenet pose within 1 mm.
     ``scenario``: ``"grid"`` (default: deterministic staggered grid), ``"paper_mc"`` (the
         paper's random Monte Carlo start, two cars; the env must be created with the paper's
-        top speeds ``v_max=PAPER_MC_V_MAX``, else ``ValueError``) or ``"reliability"`` (the solver study's random start).
+        top speeds ``v_max=PAPER_MC_V_MAX``, else ``ValueError``), ``"reliability"`` (the solver
+        study's random start) or ``"corner"`` (two cars nearly side by side, equal speeds, 1-2 m
+        before a turn, lateral offsets random: :func:`~gne_racing_env.racing.scenarios.sample_corner`;
+        two cars).
     ``allow_contact``: accept a start with cars in contact (default ``False``: ``ValueError``);
         ``info["contact"]`` reports it and the cars terminate at their first step if they
         still touch. Starts off the track, non-finite or with ``v`` outside ``[0, v_max]``

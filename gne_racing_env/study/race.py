@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents import EGO, OPPONENT, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent, RLDriverAgent
+from agents import EGO, OPPONENT, AdaptiveGNEAgent, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent, RLDriverAgent
 
 from ..checks import positive_int
 from ..envs import parallel_env
@@ -152,15 +152,16 @@ def _counters(agent) -> tuple[int, int, list[float]]:
             list(getattr(stats, "solve_times", [])))
 
 
-AGENT_KINDS = ("gne", "blind", "ibr", "meta", "rl")
+AGENT_KINDS = ("gne", "blind", "ibr", "meta", "rl", "adaptive")
 
 
 def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
     ``ibr`` (iterated best response), ``meta`` (GNE-MPC whose alpha comes from the shipped
-    policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told) or
-    ``rl`` (the shipped learned driver, :data:`agents.rl_driver.DEFAULT_DRIVER`). The baselines,
-    ``meta`` and ``rl`` ignore ``alpha``."""
+    policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told),
+    ``rl`` (the shipped learned driver, :data:`agents.rl_driver.DEFAULT_DRIVER`) or ``adaptive``
+    (:class:`agents.AdaptiveGNEAgent`: its alpha answers its estimate of the other car's). The
+    baselines, ``meta``, ``rl`` and ``adaptive`` ignore ``alpha``."""
     if kind == "meta":
         other = OPPONENT if agent_id == EGO else EGO
         return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,
@@ -168,6 +169,9 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
 
     if kind == "rl":
         return RLDriverAgent(agent_id=agent_id, track=track, vehicle_params=vehicle_params)
+    if kind == "adaptive":
+        return AdaptiveGNEAgent(agent_id, OPPONENT if agent_id == EGO else EGO, track=track,
+                                vehicle_params=vehicle_params)
     if kind == "gne":
         return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)
     if kind == "blind":
