@@ -264,6 +264,11 @@ class RacingGame:
                            {name: a[i] * lams[i] for i, name in enumerate(self.players)},
                            np.maximum(lam[sum(eq) + sum(ineq):], 0.0))
 
+    def _weighted_potential(self, z: dict, weights: ca.SX) -> ca.SX:
+        """The weighted potential ``sum_i phi_i(x^i) / a_i`` (:meth:`cold_start`) of variables ``z``."""
+        return sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
+                   for i, (name, car) in enumerate(self.cars.items()))
+
     def _potential_nlp(self) -> dict:
         """The weighted-potential NLP of :meth:`cold_start`, built once (IPOPT via CasADi)."""
         if self._potential is not None:
@@ -271,8 +276,7 @@ class RacingGame:
         c = self.gnep.compiled()
         weights = ca.SX.sym("factors", self.n_cars)
         z = {name: self.gnep.variables(name) for name in self.players}
-        objective = sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
-                        for i, (name, car) in enumerate(self.cars.items()))
+        objective = self._weighted_potential(z, weights)
         x0 = [self.gnep.parameter(f"x0_{name}") for name in self.players]
         h = ca.vertcat(*[car.dynamics(z[name], x0[i]) for i, (name, car) in enumerate(self.cars.items())])
         g = ca.vertcat(*[car.lane_rows(z[name]) for name, car in self.cars.items()], self._shared_rows(z))
@@ -342,8 +346,7 @@ class RacingGame:
         names, N, M = self.players, self.horizon, self.n_cars
         z = {name: self.gnep.variables(name) for name in names}
         weights = ca.SX.sym("factors", M)
-        objective = sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
-                        for i, (name, car) in enumerate(self.cars.items()))
+        objective = self._weighted_potential(z, weights)
         lane = {name: car.lane_rows(z[name]) for name, car in self.cars.items()}
         shared = self._shared_rows(z)
         size, eq_rows, lane_rows = self.cars[names[0]].size, N * _ROWS_PER_STEP, N * LANE_ROWS
