@@ -68,8 +68,6 @@ class GNEMPCAgent(MPCAgent):
         if time_limit is not None and not time_limit > 0:
             raise ValueError(f"time_limit must be > 0 seconds or None, got {time_limit!r}")
         self.tol, self.time_limit, self.planner = float(tol), time_limit, planner
-        if game.mcp.compiled or game.mcp.compiling:  # a real-time budget: no timed step builds a solver
-            game.prepare()
         self.last_solution: RacingSolution | None = None
 
     @property
@@ -100,6 +98,7 @@ class GNEMPCAgent(MPCAgent):
         step, after a failed step, or when the warm solve failed with time left, a cold start
         (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
         portfolio); every attempt within this step's :meth:`budget`."""
+        self.game.prepare()  # builds the NLP solvers once, outside the step's budget
         begin = time.perf_counter()
         deadline, sol, stages = begin + self.budget(), None, []
         if self.last_solution is not None and self.last_solution.converged:

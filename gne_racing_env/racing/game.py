@@ -417,15 +417,17 @@ class RacingGame:
 
     def prepare(self) -> None:
         """Build the NLP solvers of :meth:`cold_start` and :meth:`warm_solve` now (once per game,
-        ~1.5 s for two cars) rather than inside the first solve that needs them."""
-        self._potential_nlp()
-        self._stagewise_nlp()
+        ~1.5 s for two cars; later calls return at once) rather than inside a timed solve."""
+        if self._potential is None or self._stagewise is None:
+            self._potential_nlp()
+            self._stagewise_nlp()
 
     def wait_compiled(self, timeout: float = 900.0, poll: float = 0.5) -> bool:
         """Wait up to ``timeout`` s for the game's compiled code (the MCP and the stage-wise NLP
         of :meth:`stagewise_start`); returns whether both run compiled."""
         deadline = time.monotonic() + timeout
         mcp = self.mcp.wait_compiled(timeout)
+        self.prepare()
         nlp = self._stagewise_nlp()
         while nlp["compiling"]() and time.monotonic() < deadline:
             time.sleep(poll)
