@@ -21,7 +21,7 @@ from .base import CLOSED_LOOP_D_SAFE, MPCAgent, Plan, closed_loop_game
 #: The default time budget in steps while the game runs in CasADi's virtual machine.
 VM_BUDGET_FACTOR = 10.0
 #: The agent's planners (see :class:`GNEMPCAgent`).
-PLANNERS = ("realtime", "mcp")
+PLANNERS = ("mcp", "realtime")
 
 
 class GNEMPCAgent(MPCAgent):
@@ -48,9 +48,13 @@ class GNEMPCAgent(MPCAgent):
             ``GNE_RACING_JIT=small``). ``math.inf`` makes the races independent of the machine's
             speed (the Monte Carlo and evaluation studies). The cold start's NLP (IPOPT, median
             ~15 ms) is not interruptible: the budget is checked before it starts.
-        planner: ``"realtime"`` (default, see :meth:`_plan`) or ``"mcp"`` (the MCP portfolio
-            from the shifted solution, then a cold start: the general path and the baseline
-            of ``benchmarks/closed_loop_bench.py``).
+        planner: ``"mcp"`` (default: the MCP portfolio from the shifted solution, then a cold
+            start) or ``"realtime"`` (:meth:`RacingGame.warm_solve`: capped Newton, then FATROP
+            on the weighted-potential NLP; see :meth:`_plan`). Measured (docs/realtime.md):
+            ``realtime`` cuts the CPU p99 of ``act`` by half, but its restarts land on other
+            equilibria than the portfolio's continuation in some steps, and in 200 paired 6 s
+            Monte Carlo races the aggressive ego crashed 19 times instead of 4: opt-in until
+            its restart tracks the current equilibrium.
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
             ignored); agents of one configuration can share it (solves are sequential).
     """
@@ -58,7 +62,7 @@ class GNEMPCAgent(MPCAgent):
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None, horizon: int = 10,
                  dt: float = 0.1, beta: float = 0.1, d_safe: float = CLOSED_LOOP_D_SAFE, tol: float = 1e-6,
-                 time_limit: float | None = None, game: RacingGame | None = None, planner: str = "realtime"):
+                 time_limit: float | None = None, game: RacingGame | None = None, planner: str = "mcp"):
         if game is None:
             game = closed_loop_game(track, n_cars, vehicle_params, horizon, dt, beta, d_safe)
         super().__init__(agent_id, game)

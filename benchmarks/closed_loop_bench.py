@@ -10,7 +10,7 @@ race (mean, median, p95, p99, max), the first call's median, the share of solve 
 calls over 10 ms, race steps per second (wall, env steps included), the fallback rate
 (plans not solved), the time-limit count, and the agents' stage counts. With ``--baseline``
 the same races also run with ``--baseline-planner`` (default ``mcp``: the MCP portfolio warm
-start, the method before the real-time planner) and the table gets its ratios.
+start, the agents' default) and the table gets its ratios.
 
     python benchmarks/closed_loop_bench.py [--cars 2] [--races 30] [--steps 60] [--seed 0]
         [--planner realtime] [--baseline] [--json PATH]

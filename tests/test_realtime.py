@@ -41,7 +41,8 @@ def test_realtime_plans_are_certified_equilibria_of_the_reference_planner(warm_n
     monkeypatch.setattr(racing_game, "WARM_NEWTON_ITER", warm_newton_iter)
     env = make_race_env("L", steps=6)
     start = sample_paper_mc(env.track, np.random.default_rng(11))
-    agent = GNEMPCAgent("car_0", track=env.track, alpha=0.05, vehicle_params=env.params, time_limit=math.inf)
+    agent = GNEMPCAgent("car_0", track=env.track, alpha=0.05, vehicle_params=env.params, time_limit=math.inf,
+                        planner="realtime")
     reference = GNEMPCAgent("car_0", alpha=0.05, game=agent.game, time_limit=math.inf, planner="mcp")
     opponent = GNEMPCAgent("car_1", alpha=1.0, game=agent.game, time_limit=math.inf)
     env.reset(options={"initial_states": start})
