@@ -51,10 +51,10 @@ class GNEMPCAgent(MPCAgent):
         planner: ``"mcp"`` (default: the MCP portfolio from the shifted solution, then a cold
             start) or ``"realtime"`` (:meth:`RacingGame.warm_solve`: capped Newton, then FATROP
             on the weighted-potential NLP; see :meth:`_plan`). Measured (docs/realtime.md):
-            ``realtime`` cuts the CPU p99 of ``act`` by half, but its restarts land on other
-            equilibria than the portfolio's continuation in some steps, and in 200 paired 6 s
-            Monte Carlo races the aggressive ego crashed 19 times instead of 4: opt-in until
-            its restart tracks the current equilibrium.
+            ``realtime`` cuts the two-car p95 of ``act`` to a third, not its mean or p99, falls
+            back more, and its restarts land on other equilibria than the portfolio's
+            continuation: in 200 paired 6 s Monte Carlo races the aggressive ego crashed 19
+            times instead of 4. Opt-in until its restart tracks the current equilibrium.
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
             ignored); agents of one configuration can share it (solves are sequential).
     """
@@ -102,7 +102,7 @@ class GNEMPCAgent(MPCAgent):
         step, after a failed step, or when the warm solve failed with time left, a cold start
         (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
         portfolio); every attempt within this step's :meth:`budget`."""
-        self.game.prepare()  # builds the NLP solvers once, outside the step's budget
+        self.game.prepare(self.planner == "realtime")  # the NLP solvers, once, outside the budget
         begin = time.perf_counter()
         deadline, sol, stages = begin + self.budget(), None, []
         if self.last_solution is not None and self.last_solution.converged:

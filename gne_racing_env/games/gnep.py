@@ -43,6 +43,7 @@ class Solution:
     ``equality_multipliers``/``inequality_multipliers`` the private ``mu_i``/``lambda_i``.
     ``residual`` is the MCP natural residual (inf-norm) at the returned point, ``solve_time``
     wall seconds. ``factors`` and ``params`` record the inputs (factor entries per shared row).
+    ``stages``: every solver stage the solve ran (:attr:`~.solvers.base.MCPResult.stages`).
     """
 
     x: dict[str, np.ndarray]
@@ -218,20 +219,19 @@ class GNEP:
     # ----------------------------------------------------------------- solving
     def solve(self, factors: FactorSpec | None = None, params: Mapping | None = None,
               initial_guess=None, *, method: str = "auto", tol: float = 1e-8,
-              max_iter: int | None = None, time_limit: float | None = None, **options) -> Solution:
+              max_iter: int | None = None, time_limit: float | None = None) -> Solution:
         """Solve for the GNE with the given factors (default all ones: normalized).
 
         ``initial_guess``: ``None`` (cold start: x = 0 clipped into its bounds, mu = 0,
         lambda = sigma = ``COLD_DUAL``), a previous :class:`Solution` of this game (primal and
         dual warm start), or a dict ``{player: array}`` (primal start; other players and the
-        duals as in a cold start). Further ``options`` go to :func:`~.solvers.solve_mcp` (e.g.
-        ``newton_stage_iter`` for ``method="auto"``). A failed solve is reported through
-        ``converged``/``status``, never raised; bad input raises ``ValueError``/``KeyError``.
+        duals as in a cold start). A failed solve is reported through ``converged``/``status``,
+        never raised; bad input raises ``ValueError``/``KeyError``.
         """
         c = self.compiled()
         theta, fac, par = self._theta(factors, params)
         z0, warm = self._initial_point(initial_guess)
-        options = {**options, "tol": tol}
+        options = {"tol": tol}
         if max_iter is not None:
             options["max_iter"] = max_iter
         if time_limit is not None:

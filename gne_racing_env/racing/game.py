@@ -415,11 +415,11 @@ class RacingGame:
         }
         return self._stagewise
 
-    def prepare(self) -> None:
-        """Build the NLP solvers of :meth:`cold_start` and :meth:`warm_solve` now (once per game,
-        ~1.5 s for two cars; later calls return at once) rather than inside a timed solve."""
-        if self._potential is None or self._stagewise is None:
-            self._potential_nlp()
+    def prepare(self, warm_solve: bool = True) -> None:
+        """Build the NLP solvers of :meth:`cold_start` (and of :meth:`warm_solve`) now, once per
+        game (~0.5 s and ~1 s for two cars; later calls return at once), not inside a timed solve."""
+        self._potential_nlp()
+        if warm_solve:
             self._stagewise_nlp()
 
     def wait_compiled(self, timeout: float = 900.0, poll: float = 0.5) -> bool:
@@ -463,14 +463,13 @@ class RacingGame:
     # ------------------------------------------------------------------ solving
     def solve(self, states, *, alpha: float | None = None, factors=None, initial_guess: Solution | None = None,
               method: str = "auto", tol: float = 1e-6, max_iter: int | None = None,
-              time_limit: float | None = None, **options) -> RacingSolution:
+              time_limit: float | None = None) -> RacingSolution:
         """Solve the game from the cars' current ``states``.
 
         Give either ``alpha`` (two cars, see :meth:`factors`) or ``factors`` (a GNEP factor
         specification; default normalized). ``initial_guess``: a :class:`Solution` from
         :meth:`cold_start` (default) or :meth:`shift`, or a previous ``RacingSolution``'s
         ``solution`` (continuation in the factors). ``tol``: MCP natural residual (inf-norm).
-        Further ``options`` go to the MCP solver (:meth:`GNEP.solve`).
         A failed solve comes back with ``converged=False`` and a ``status``.
         """
         if alpha is not None and factors is not None:
@@ -485,7 +484,7 @@ class RacingGame:
             start_time = time.perf_counter() - start
         params = {f"x0_{name}": x0[name] for name in self.players}
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
-                              max_iter=max_iter, time_limit=time_limit, **options)
+                              max_iter=max_iter, time_limit=time_limit)
         return self.result(sol, start_time)
 
     def warm_solve(self, states, shifted: Solution, *, factors=None, tol: float = 1e-6,
