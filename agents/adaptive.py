@@ -12,7 +12,7 @@ and re-sets its own alpha before it plans (rebuilding nothing):
   its factor is ``1 / alpha_hat``, both cars then solve for the same equilibrium and each
   predicts the other's plan (an aggressive opponent is yielded to, a yielding one pressed).
 
-This is the simple rule of issue 14 part 4, not yet grounded in the alpha response map (not
+This is a simple rule, not yet grounded in the alpha response map (not
 built yet); the rule's pieces are arguments so that the map can set them.
 """
 from __future__ import annotations

@@ -20,7 +20,7 @@ from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
 #: The default time budget in steps while the game runs in CasADi's virtual machine.
 VM_BUDGET_FACTOR = 10.0
 #: The agent's planners (see :class:`GNEMPCAgent`).
-PLANNERS = ("realtime", "mcp")
+PLANNERS = ("mcp", "realtime")
 
 
 class GNEMPCAgent(MPCAgent):
@@ -47,9 +47,13 @@ class GNEMPCAgent(MPCAgent):
             ``GNE_RACING_JIT=small``). ``math.inf`` makes the races independent of the machine's
             speed (the Monte Carlo and evaluation studies). The cold start's NLP (IPOPT, median
             ~15 ms) is not interruptible: the budget is checked before it starts.
-        planner: ``"realtime"`` (default, see :meth:`_plan`) or ``"mcp"`` (the MCP portfolio
-            from the shifted solution, then a cold start: the general path and the baseline
-            of ``benchmarks/closed_loop_bench.py``).
+        planner: ``"mcp"`` (default: the MCP portfolio from the shifted solution, then a cold
+            start) or ``"realtime"`` (:meth:`RacingGame.warm_solve`: capped Newton, then FATROP
+            on the weighted-potential NLP; see :meth:`_plan`). Measured (docs/realtime.md):
+            ``realtime`` cuts the two-car p95 of ``act`` to a third, not its mean or p99, falls
+            back more, and its restarts land on other equilibria than the portfolio's
+            continuation: in 200 paired 6 s Monte Carlo races the aggressive ego crashed 19
+            times instead of 4. Opt-in until its restart tracks the current equilibrium.
         game: an already built :class:`RacingGame` to reuse (then the game arguments are
             ignored); agents of one configuration can share it (solves are sequential).
     """
@@ -57,7 +61,7 @@ class GNEMPCAgent(MPCAgent):
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", alpha: float = 1.0, n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
                  config: GameConfig = CLOSED_LOOP_GAME, tol: float = 1e-6, time_limit: float | None = None,
-                 game: RacingGame | None = None, planner: str = "realtime"):
+                 game: RacingGame | None = None, planner: str = "mcp"):
         super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
         self.alpha = alpha
         if planner not in PLANNERS:
@@ -65,8 +69,6 @@ class GNEMPCAgent(MPCAgent):
         if time_limit is not None and not time_limit > 0:
             raise ValueError(f"time_limit must be > 0 seconds or None, got {time_limit!r}")
         self.tol, self.time_limit, self.planner = float(tol), time_limit, planner
-        if self.game.mcp.compiled or self.game.mcp.compiling:  # a real-time budget: no timed step builds a solver
-            self.game.prepare()
         self.last_solution: RacingSolution | None = None
 
     @property
@@ -94,6 +96,7 @@ class GNEMPCAgent(MPCAgent):
         step, after a failed step, or when the warm solve failed with time left, a cold start
         (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
         portfolio); every attempt within this step's :meth:`budget`."""
+        self.game.prepare(self.planner == "realtime")  # the NLP solvers, once, outside the budget
         begin = time.perf_counter()
         deadline, sol, stages = begin + self.budget(), None, []
         if self.last_solution is not None and self.last_solution.converged:

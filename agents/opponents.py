@@ -105,16 +105,18 @@ class Opponent:
 
     It owns one GNE-MPC agent (its alpha set every step from the spec's schedule, which
     rebuilds nothing), one opponent-blind MPC and (loaded when first needed) the learned
-    driver, and delegates ``act``/``stats``/``last_plan`` to the one the spec names. Counts its own steps since :meth:`reset`, so it works with
-    :func:`gne_racing_env.study.race.run_race`.
+    driver, and delegates ``act``/``stats``/``last_plan`` to the one the spec names. Counts its
+    own steps since :meth:`reset`, so it works with :func:`gne_racing_env.study.race.run_race`.
 
     Args:
         agent_id: the opponent's car; track: a :class:`Track`; vehicle_params: one per car;
-        game: an optional :class:`RacingGame` to share with the ego's GNE-MPC agent.
+        game: an optional :class:`RacingGame` to share with the ego's GNE-MPC agent;
+        time_limit: the GNE-MPC agent's per-step budget (:class:`GNEMPCAgent`; the studies
+            pass ``math.inf`` so that their races do not depend on the machine's load).
     """
 
-    def __init__(self, agent_id: str, track, vehicle_params, game=None):
-        self.gne = GNEMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=game)
+    def __init__(self, agent_id: str, track, vehicle_params, game=None, time_limit: float | None = None):
+        self.gne = GNEMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=game, time_limit=time_limit)
         self.blind = BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=self.gne.game)
         self._rl, self._rl_args = None, (agent_id, track, vehicle_params)
         self.spec = OpponentSpec("normalized", 1.0, 1.0)

@@ -26,7 +26,7 @@ the matching observation noise (and, noisy, a larger input noise: :data:`NOISY_I
 - for the blind MPC: the final ``p_other`` (probability of "not a GNE agent") and the final
   alpha estimate, medians.
 
-Targets (issue 14): err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detected within 1 s
+Targets: err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detected within 1 s
 of interaction; update mean <= 3 ms.
 
     python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--json out.json]

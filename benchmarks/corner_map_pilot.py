@@ -1,4 +1,4 @@
-"""A small pilot of issue 14's alpha response map on the ``corner`` start (not the map itself).
+"""A small pilot of the alpha response map on the ``corner`` start (not the map itself).
 
 Ego (``car_0``) strategies: GNE-MPC with alpha in ``--alphas`` and :class:`agents.AdaptiveGNEAgent`;
 opponents (``car_1``): GNE-MPC with alpha in ``--alphas`` and the opponent-blind MPC. Every cell

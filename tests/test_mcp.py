@@ -314,7 +314,7 @@ print(float(compiled[0](np.array([0.1, 0.2, 0.3]), np.array([1.5, 0.5]))[0]))
 
 @pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 def test_a_truncated_cached_library_is_rebuilt_not_loaded(tmp_path):
-    """The issue's crash: a library cut to its first 1,000 bytes in the cache, a new process
+    """The crash once seen: a library cut to its first 1,000 bytes in the cache, a new process
     loads it (``ca.external`` mapped it and died of SIGBUS, exit 135)."""
     import os
     import subprocess

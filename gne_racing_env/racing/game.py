@@ -315,6 +315,11 @@ class RacingGame:
                            {name: a[i] * lams[i] for i, name in enumerate(self.players)},
                            np.maximum(lam[sum(eq) + sum(ineq):], 0.0))
 
+    def _weighted_potential(self, z: dict, weights: ca.SX) -> ca.SX:
+        """The weighted potential ``sum_i phi_i(x^i) / a_i`` (:meth:`cold_start`) of variables ``z``."""
+        return sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
+                   for i, (name, car) in enumerate(self.cars.items()))
+
     def _potential_nlp(self) -> dict:
         """The weighted-potential NLP of :meth:`cold_start`, built once (IPOPT via CasADi)."""
         if self._potential is not None:
@@ -322,8 +327,7 @@ class RacingGame:
         c = self.gnep.compiled()
         weights = ca.SX.sym("factors", self.n_cars)
         z = {name: self.gnep.variables(name) for name in self.players}
-        objective = sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
-                        for i, (name, car) in enumerate(self.cars.items()))
+        objective = self._weighted_potential(z, weights)
         x0 = [self.gnep.parameter(f"x0_{name}") for name in self.players]
         h = ca.vertcat(*[car.dynamics(z[name], x0[i]) for i, (name, car) in enumerate(self.cars.items())])
         g = ca.vertcat(*[car.lane_rows(z[name]) for name, car in self.cars.items()], self._shared_rows(z))
@@ -391,8 +395,7 @@ class RacingGame:
         names, N, M = self.players, self.horizon, self.n_cars
         z = {name: self.gnep.variables(name) for name in names}
         weights = ca.SX.sym("factors", M)
-        objective = sum((-car.progress(z[name]) + self.beta / 2 * car.effort(z[name])) / weights[i]
-                        for i, (name, car) in enumerate(self.cars.items()))
+        objective = self._weighted_potential(z, weights)
         lane = {name: car.lane_rows(z[name]) for name, car in self.cars.items()}
         shared = self._shared_rows(z)
         size, eq_rows, lane_rows = self.cars[names[0]].size, N * _ROWS_PER_STEP, N * LANE_ROWS
@@ -461,17 +464,19 @@ class RacingGame:
         }
         return self._stagewise
 
-    def prepare(self) -> None:
-        """Build the NLP solvers of :meth:`cold_start` and :meth:`warm_solve` now (once per game,
-        ~1.5 s for two cars) rather than inside the first solve that needs them."""
+    def prepare(self, warm_solve: bool = True) -> None:
+        """Build the NLP solvers of :meth:`cold_start` (and of :meth:`warm_solve`) now, once per
+        game (~0.5 s and ~1 s for two cars; later calls return at once), not inside a timed solve."""
         self._potential_nlp()
-        self._stagewise_nlp()
+        if warm_solve:
+            self._stagewise_nlp()
 
     def wait_compiled(self, timeout: float = 900.0, poll: float = 0.5) -> bool:
         """Wait up to ``timeout`` s for the game's compiled code (the MCP and the stage-wise NLP
         of :meth:`stagewise_start`); returns whether both run compiled."""
         deadline = time.monotonic() + timeout
         mcp = self.mcp.wait_compiled(timeout)
+        self.prepare()
         nlp = self._stagewise_nlp()
         while nlp["compiling"]() and time.monotonic() < deadline:
             time.sleep(poll)
@@ -507,7 +512,7 @@ class RacingGame:
     # ------------------------------------------------------------------ solving
     def solve(self, states, *, factors=None, initial_guess: Solution | None = None,
               method: str = "auto", tol: float = 1e-6, max_iter: int | None = None,
-              time_limit: float | None = None, **options) -> RacingSolution:
+              time_limit: float | None = None) -> RacingSolution:
         """Solve the game from the cars' current ``states``.
 
         ``factors``: per-car factors (``{"car_0": 1.0, "car_1": 0.05}``, or any GNEP factor
@@ -515,7 +520,6 @@ class RacingGame:
         normalized). ``initial_guess``: a :class:`Solution` from
         :meth:`cold_start` (default) or :meth:`shift`, or a previous ``RacingSolution``'s
         ``solution`` (continuation in the factors). ``tol``: MCP natural residual (inf-norm).
-        Further ``options`` go to the MCP solver (:meth:`GNEP.solve`).
         A failed solve comes back with ``converged=False`` and a ``status``.
         """
         x0 = self.unwrap(states)
@@ -526,7 +530,7 @@ class RacingGame:
             start_time = time.perf_counter() - start
         params = {f"x0_{name}": x0[name] for name in self.players}
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
-                              max_iter=max_iter, time_limit=time_limit, **options)
+                              max_iter=max_iter, time_limit=time_limit)
         return self.result(sol, start_time)
 
     def warm_solve(self, states, shifted: Solution, *, factors=None, tol: float = 1e-6,

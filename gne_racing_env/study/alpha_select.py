@@ -39,6 +39,7 @@ observed, so this is a true terminal state) or at an ego crash / off-track.
 """
 from __future__ import annotations
 
+import math
 import numbers
 
 import gymnasium
@@ -90,8 +91,9 @@ class AlphaSelectEnv(gymnasium.Env):
         self.race = parallel_env(track=make_track(track), n_cars=2,
                                  v_max=v_max, max_steps=self.steps, render_mode=render_mode)
         self.track = self.race.track
-        self.ego = GNEMPCAgent(EGO, track=self.track, vehicle_params=self.race.params)
-        self.opponent = Opponent(OPPONENT, self.track, self.race.params, game=self.ego.game)
+        # no wall-clock budget: an episode does not depend on the machine's load
+        self.ego = GNEMPCAgent(EGO, track=self.track, vehicle_params=self.race.params, time_limit=math.inf)
+        self.opponent = Opponent(OPPONENT, self.track, self.race.params, game=self.ego.game, time_limit=math.inf)
         self.observer = AlphaObserver(self.track, self.race.dt)
         self.action_space = Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = Box(-np.inf, np.inf, (OBS_DIM,), np.float32)

@@ -21,6 +21,7 @@ mean final gap in m; McNemar tests of meta vs each fixed alpha; every race), ``t
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -113,10 +114,11 @@ class Evaluator:
         self.config = config
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         params = self.env.params
-        self.fixed = GNEMPCAgent(EGO, track=self.env.track, vehicle_params=params)
+        # no wall-clock budget: the races do not depend on the machine's load or worker count
+        self.fixed = GNEMPCAgent(EGO, track=self.env.track, vehicle_params=params, time_limit=math.inf)
         self.meta = MetaAlphaAgent(config.model, EGO, track=self.env.track, k=config.k, steps=config.steps,
-                                   game=self.fixed.game)
-        self.opponent = Opponent(OPPONENT, self.env.track, params, game=self.fixed.game)
+                                   game=self.fixed.game, time_limit=math.inf)
+        self.opponent = Opponent(OPPONENT, self.env.track, params, game=self.fixed.game, time_limit=math.inf)
 
     def race(self, case: Case) -> dict:
         self.opponent.set_spec(case.opponent)
