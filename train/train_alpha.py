@@ -133,10 +133,8 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
     summary = {"steps_requested": steps, "steps_planned": total, "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
-               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
-               "ppo": {key: value for key, value in hyper.items() if key != "policy_kwargs"},
-               "net_arch": hyper["policy_kwargs"]["net_arch"], "log_std_init": hyper["policy_kwargs"]["log_std_init"]}
-    return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary)
+               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty}
+    return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary, hyper)
 
 
 def main(argv=None) -> int:

@@ -133,10 +133,8 @@ def train(steps: int, seed: int, out: Path, copies: int = 2, race_steps: int = R
     summary = {"steps_requested": steps, "steps_planned": total, "seed": seed, "track": "L", "scenario": "paper_mc",
                "v_max": list(PAPER_MC_V_MAX), "race_steps": race_steps, "copies": copies, "lookahead": list(LOOKAHEAD),
                "crash_penalty": crash_penalty, "progress_weight": progress_weight,
-               "action": "normalized [-1, 1]^2 -> [a_min, a_max] x [-delta_max, delta_max]",
-               "ppo": {k: v for k, v in hyper.items() if k != "policy_kwargs"},
-               "net_arch": hyper["policy_kwargs"]["net_arch"], "log_std_init": hyper["policy_kwargs"]["log_std_init"]}
-    return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary)
+               "action": "normalized [-1, 1]^2 -> [a_min, a_max] x [-delta_max, delta_max]"}
+    return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary, hyper)
 
 
 def main(argv=None) -> int:
