@@ -10,9 +10,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .commands import evaluate, examples, montecarlo, race, sweep
+from .commands import evaluate, examples, montecarlo, race, respond, sweep
 
-COMMANDS = (race.DEMO, race.RACE, montecarlo.COMMAND, sweep.COMMAND, examples.COMMAND, evaluate.COMMAND)
+COMMANDS = (race.DEMO, race.RACE, montecarlo.COMMAND, sweep.COMMAND, examples.COMMAND, evaluate.COMMAND,
+            respond.COMMAND)
 DESCRIPTION = ("gne-race: generalized Nash equilibria of dynamic games with shared constraints, and GNE-MPC "
                "cars racing in a PettingZoo env")
 

@@ -194,3 +194,44 @@ def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_response_map(results: dict, path) -> Path:
+    """Heatmaps of the alpha response map (:mod:`.respond`): ego win rate, contact rate and mean
+    final gap ``s_ego - s_opp`` (m) per cell, rows the ego's alpha and columns the opponent's (each
+    the agent's own factor over the other's, log-spaced); the best response marked by a ring."""
+    egos, opps = results["config"]["ego_alphas"], results["config"]["opponent_alphas"]
+    cells = results["cells"]
+
+    def grid(key):
+        return np.array([[cells[f"ego={a:g},opp={b:g}"][key] for b in opps] for a in egos])
+
+    panels = (("win_rate", "ego win rate", "Greens", (0, 1)), ("crash_rate", "contact rate", "Reds", (0, None)),
+              ("mean_final_gap", "mean final gap (m)", "RdBu", (None, None)))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    best = {r["opponent_alpha"]: r["ego_alpha"] for r in results["best_response"]}
+    for ax, (key, title, cmap, (lo, hi)) in zip(axes, panels):
+        values = grid(key)
+        if key == "mean_final_gap":
+            bound = float(np.nanmax(np.abs(values))) or 1.0
+            lo, hi = -bound, bound
+        image = ax.imshow(values, cmap=cmap, vmin=lo, vmax=hi, origin="lower", aspect="auto")
+        for i in range(len(egos)):
+            for j in range(len(opps)):
+                ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", fontsize=7)
+        for j, b in enumerate(opps):
+            ax.scatter(j, egos.index(best[b]), s=420, facecolors="none", edgecolors="black", linewidths=1.5)
+        ax.set_xticks(range(len(opps)), [f"{b:g}" for b in opps])
+        ax.set_yticks(range(len(egos)), [f"{a:g}" for a in egos])
+        ax.set_xlabel("opponent alpha (its factor over the ego's)")
+        ax.set_ylabel("ego alpha")
+        ax.set_title(title)
+        fig.colorbar(image, ax=ax, fraction=0.046)
+    c = results["config"]
+    fig.suptitle(f"alpha response map, {results['starts']} {c['scenario']} starts, {c['steps'] * 0.1:g} s races "
+                 "(ring: best response within the normalized pair's contact rate)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

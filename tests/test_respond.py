@@ -1,0 +1,69 @@
+"""The alpha response map: every cell from the same starts, rates, best response, headroom, CLI."""
+import json
+
+import numpy as np
+import pytest
+
+from gne_racing_env.cli import main
+from gne_racing_env.study.respond import RespondConfig, cell_name, run_respond, sample_starts, summarize
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    config = RespondConfig(scenario="corner", starts=3, seed=4, steps=4, ego_alphas=(0.05, 1.0),
+                           opponent_alphas=(1.0, 20.0))
+    out = tmp_path_factory.mktemp("respond")
+    return config, run_respond(config, out, progress=False), out
+
+
+def test_every_cell_races_the_same_starts(small):
+    config, results, out = small
+    starts = sample_starts(config)
+    assert results["starts"] == 3 and results["complete"]
+    for record, start in zip(results["records"], starts):
+        np.testing.assert_allclose(record["start"]["car_0"], start["car_0"])
+        assert set(record["cells"]) == {cell_name(a, b) for a in (0.05, 1.0) for b in (1.0, 20.0)}
+        gaps = {c["initial_gap"] for c in record["cells"].values()}
+        assert len(gaps) == 1  # one start per record, whatever the cell
+    assert json.loads((out / "results.json").read_text())["cells"].keys() == results["cells"].keys()
+    assert (out / "response_map.png").stat().st_size > 10_000 and "| ego alpha" in (out / "table.md").read_text()
+
+
+def test_rates_best_response_and_headroom_from_the_records(small):
+    config, results, _ = small
+    for name, cell in results["cells"].items():
+        rows = [r["cells"][name] for r in results["records"]]
+        assert cell["wins"] == sum(r["win"] for r in rows) and cell["races"] == 3
+    # a synthetic map with known answers: the ego wins only with alpha 0.05 against 20, never crashes
+    records = [{"cells": {cell_name(a, b): {"win": a == 0.05 and b == 20.0, "crash": False, "offtrack": False,
+                                            "final_gap": 1.0 if (a == 0.05 and b == 20.0) else -1.0}
+                          for a in (0.05, 1.0) for b in (1.0, 20.0)}} for _ in range(4)]
+    synthetic = summarize(config, records)
+    assert {r["opponent_alpha"]: r["ego_alpha"] for r in synthetic["best_response"]} == {1.0: 1.0, 20.0: 0.05}
+    h = synthetic["headroom"]
+    # oracle: wins 1 of 2 opponent types every start; best fixed (0.05) also wins 1 of 2: no headroom
+    assert h["oracle_win_rate"] == pytest.approx(0.5) and h["best_fixed_win_rate"] == pytest.approx(0.5)
+    assert h["headroom"] == pytest.approx(0.0) and h["best_fixed_alpha"] == 0.05
+
+
+def test_a_crash_prone_alpha_is_not_a_best_response(small):
+    config, _, _ = small
+    records = [{"cells": {cell_name(a, b): {"win": a == 0.05, "crash": a == 0.05, "offtrack": False, "final_gap": 0.0}
+                          for a in (0.05, 1.0) for b in (1.0, 20.0)}} for _ in range(3)]
+    synthetic = summarize(config, records)
+    assert all(r["ego_alpha"] == 1.0 for r in synthetic["best_response"])
+    assert synthetic["headroom"]["best_fixed_alpha"] == 1.0 and synthetic["headroom"]["headroom"] == 0.0
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["respond", "--scenario", "nowhere"], "invalid choice"),
+    (["respond", "--alphas", "0.5", "2"], "must contain 1"),
+    (["respond", "--starts", "0"], "must be a positive integer"),
+])
+def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
+    try:
+        code = main(argv + ["--out", str(tmp_path)])
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2
+    assert text in capsys.readouterr().err
