@@ -206,7 +206,7 @@ def plot_response_map(results: dict, path) -> Path:
     def grid(key):
         return np.array([[cells[f"ego={a:g},opp={b:g}"][key] for b in opps] for a in egos])
 
-    panels = (("win_rate", "ego win rate", "Greens", (0, 1)), ("crash_rate", "contact rate", "Reds", (0, None)),
+    panels = (("win_rate", "ego win rate", "Greens", (0, 1)), ("crash_rate", "contact rate", "Reds", (0, 1)),
               ("mean_final_gap", "mean final gap (m)", "RdBu", (None, None)))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     best = {r["opponent_alpha"]: r["ego_alpha"] for r in results["best_response"]}
@@ -221,8 +221,8 @@ def plot_response_map(results: dict, path) -> Path:
                 ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", fontsize=7)
         for j, b in enumerate(opps):
             ax.scatter(j, egos.index(best[b]), s=420, facecolors="none", edgecolors="black", linewidths=1.5)
-        ax.set_xticks(range(len(opps)), [f"{b:g}" for b in opps])
-        ax.set_yticks(range(len(egos)), [f"{a:g}" for a in egos])
+        ax.set_xticks(range(len(opps)), [f"{b:.3g}" for b in opps])
+        ax.set_yticks(range(len(egos)), [f"{a:.3g}" for a in egos])
         ax.set_xlabel("opponent alpha (its factor over the ego's)")
         ax.set_ylabel("ego alpha")
         ax.set_title(title)
