@@ -20,26 +20,25 @@ def positive_float(text: str) -> float:
     return value
 
 
-def nonnegative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
+def _integer_at_least(text: str, low: int, what: str) -> int:
+    """``text`` as an integer >= ``low``, else ``ArgumentTypeError`` saying it must be ``what``."""
     try:
         value = int(text)
     except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+        value = low - 1
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
     return value
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _integer_at_least(text, 0, "a non-negative integer")
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
+    return _integer_at_least(text, 1, "a positive integer")
 
 
 def _directory_problem(path: Path) -> str | None:

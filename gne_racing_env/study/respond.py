@@ -178,7 +178,7 @@ def run_respond(config: RespondConfig, out_dir, workers: int = 1, backend: str =
     records: list[dict] = []
     try:
         for record in run_jobs(CellRacer, config, enumerate(sample_starts(config)), workers, backend, progress,
-                               "starts (every cell)"):
+                               "starts (every cell)", "start"):
             records.append(record)
     finally:
         if records:

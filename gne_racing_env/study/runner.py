@@ -45,8 +45,9 @@ def check_backend(backend: str, workers: int) -> int:
 
 
 def run_jobs(worker_class, config, jobs: Iterable, workers: int = 1, backend: str = "local",
-             progress: bool = True, desc: str = "races") -> Iterator[dict]:
-    """Yield ``worker_class(config).race(job)`` for every job, in order (module docstring)."""
+             progress: bool = True, desc: str = "races", unit: str = "race") -> Iterator[dict]:
+    """Yield ``worker_class(config).race(job)`` for every job, in order (module docstring);
+    the progress bar counts jobs as ``unit``."""
     workers = check_backend(backend, workers)
     jobs = list(jobs)
     if backend == "ray":
@@ -56,7 +57,7 @@ def run_jobs(worker_class, config, jobs: Iterable, workers: int = 1, backend: st
         records = (worker.race(job) for job in jobs)
     else:
         records = _on_pool(worker_class, config, jobs, workers)
-    with tqdm(total=len(jobs), desc=desc, unit="race", disable=not progress) as bar:
+    with tqdm(total=len(jobs), desc=desc, unit=unit, disable=not progress) as bar:
         for record in records:
             bar.update()
             yield record
