@@ -41,30 +41,50 @@ def _phi(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 class FischerBurmeister:
     """``Phi(z)`` and the diagonals ``da, db`` of its generalized Jacobian ``diag(db) J + diag(da)``.
 
-    Evaluated on whole vectors, with the four cases of the module doc as one composition:
-    ``c = -phi(ub - z, -F)`` where ``ub`` is finite (else ``c = F``), then
-    ``Phi = phi(z - lb, c)`` where ``lb`` is finite (else ``Phi = c``).
+    The components are split once by which bounds are finite (the four cases of the module
+    doc), so an evaluation runs ``phi`` on each group only. :meth:`value` gives ``Phi``
+    alone (the line search's trial points); calling the instance gives ``(Phi, da, db)``.
     """
 
     def __init__(self, lb: np.ndarray, ub: np.ndarray):
-        self.lo, self.up = np.isfinite(lb), np.isfinite(ub)
-        self.any_lo, self.any_up = bool(self.lo.any()), bool(self.up.any())
-        self.lb = np.where(self.lo, lb, 0.0)  # finite stand-ins where a bound is missing
-        self.ub = np.where(self.up, ub, 0.0)
+        lo, up = np.isfinite(lb), np.isfinite(ub)
+        self.lower = np.flatnonzero(lo & ~up)   # lb <= z:        phi(z - lb, F)
+        self.upper = np.flatnonzero(up & ~lo)   # z <= ub:       -phi(ub - z, -F)
+        self.both = np.flatnonzero(lo & up)     # lb <= z <= ub:  phi(z - lb, -phi(ub - z, -F))
+        self.free = np.flatnonzero(~lo & ~up)   # F = 0
+        self.lb_lower, self.ub_upper = lb[self.lower], ub[self.upper]
+        self.lb_both, self.ub_both = lb[self.both], ub[self.both]
+
+    def _both_inner(self, z: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``ub - z`` and ``-F`` on the doubly bounded components (the inner ``phi``'s arguments)."""
+        return self.ub_both - z[self.both], -F[self.both]
+
+    def value(self, z: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """``Phi(z)`` given ``F = F(z)``."""
+        Phi = F.copy()
+        a, b = z[self.lower] - self.lb_lower, F[self.lower]
+        Phi[self.lower] = a + b - np.hypot(a, b)
+        a, b = self.ub_upper - z[self.upper], -F[self.upper]
+        Phi[self.upper] = -(a + b - np.hypot(a, b))
+        if self.both.size:
+            a, b = self._both_inner(z, F)
+            c = -(a + b - np.hypot(a, b))
+            a = z[self.both] - self.lb_both
+            Phi[self.both] = a + c - np.hypot(a, c)
+        return Phi
 
     def __call__(self, z: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.any_up:
-            v, pa, pb = _phi(self.ub - z, -F)
-            c = np.where(self.up, -v, F)
-            ca_ = np.where(self.up, pa, 0.0)
-            cb = np.where(self.up, pb, 1.0)
-        else:
-            c, ca_, cb = F, np.zeros(z.size), np.ones(z.size)
-        if not self.any_lo:
-            return c, ca_, cb
-        v, pa, pb = _phi(z - self.lb, c)
-        return (np.where(self.lo, v, c), np.where(self.lo, pa + pb * ca_, ca_),
-                np.where(self.lo, pb * cb, cb))
+        """``(Phi, da, db)`` given ``F = F(z)``."""
+        Phi, da, db = F.copy(), np.zeros(z.size), np.ones(z.size)
+        v, pa, pb = _phi(z[self.lower] - self.lb_lower, F[self.lower])
+        Phi[self.lower], da[self.lower], db[self.lower] = v, pa, pb
+        v, pa, pb = _phi(self.ub_upper - z[self.upper], -F[self.upper])
+        Phi[self.upper], da[self.upper], db[self.upper] = -v, pa, pb
+        if self.both.size:
+            v, ca_, cb = _phi(*self._both_inner(z, F))
+            v, pa, pb = _phi(z[self.both] - self.lb_both, -v)
+            Phi[self.both], da[self.both], db[self.both] = v, pa + pb * ca_, pb * cb
+        return Phi, da, db
 
 
 def semismooth_newton(
@@ -157,7 +177,7 @@ def semismooth_newton(
             z_t = z + t * d
             F_t = fun(z_t)
             if np.isfinite(F_t).all():
-                Phi_t, da_t, db_t = fb(z_t, F_t)
+                Phi_t = fb.value(z_t, F_t)
                 psi_t = 0.5 * float(Phi_t @ Phi_t)
                 if psi_t <= reference + armijo * t * slope:
                     break
@@ -168,7 +188,8 @@ def semismooth_newton(
         limits.tick()
         if verbose:
             print(f"fb {it:4d}  merit {psi:8.2e}  nat {nat:8.2e}  step {t:6.4f}  direction {kind}")
-        z, F, Phi, da, db, psi = z_t, F_t, Phi_t, da_t, db_t, psi_t
+        z, F, psi = z_t, F_t, psi_t
+        Phi, da, db = fb(z, F)
         history.append(psi)
         if len(history) > memory:
             history.pop(0)
