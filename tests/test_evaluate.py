@@ -1,4 +1,4 @@
-"""gne-race evaluate: held-out cases, the summary arithmetic, the hindsight oracle, the CLI outputs."""
+"""gne-race evaluate: held-out cases, the summary arithmetic, the hindsight oracles, paired tests, the CLI."""
 import json
 
 import gymnasium
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from gne_racing_env.cli import main
-from gne_racing_env.study.evaluate import EvalConfig, markdown_table, sample_cases, summarize
+from gne_racing_env.study.evaluate import (EvalConfig, best_alpha, fixed_name, markdown_table, paired_test,
+                                           run_evaluation, sample_cases, summarize)
 from gne_racing_env.study.stats import wilson_interval
 
 
@@ -36,15 +37,22 @@ def test_cases_are_stratified_and_seeded(model_path):
         np.testing.assert_array_equal(a.start["car_0"], b.start["car_0"])
     other = sample_cases(EvalConfig(model=str(model_path), episodes=7, seed=4, population="blind,yielding,aggressive"))
     assert other[0].start["car_1"][2] != cases[0].start["car_1"][2]
+    corner = sample_cases(EvalConfig(model=str(model_path), episodes=7, seed=3, population="blind,yielding,aggressive",
+                                     scenario="corner"))
+    for case in corner:  # side by side at equal speeds (the paper's start has the ego faster)
+        assert case.start["car_0"][0] == case.start["car_1"][0]
+        assert abs(case.start["car_0"][2] - case.start["car_1"][2]) < 0.2
 
 
 def test_config_rejects_bad_input(model_path):
-    for kwargs in ({"episodes": 0}, {"alphas": (1.0, -2.0)}, {"alphas": ()}, {"population": "robots"},
-                   {"track": "moon"}, {"k": 1.5}):
+    for kwargs in ({"episodes": 0}, {"alphas": (1.0, -2.0)}, {"alphas": ()}, {"alphas": (1.0, 1.0)},
+                   {"population": "robots"}, {"track": "moon"}, {"k": 1.5}, {"strategies": ("meta", "robots")},
+                   {"strategies": ("adaptive", "adaptive")}, {"scenario": "moon"}):
         with pytest.raises(ValueError):
             EvalConfig(model=str(model_path), **kwargs)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="no trained alpha policy"):
         EvalConfig(model="/nonexistent.zip")
+    assert EvalConfig(model="/nonexistent.zip", strategies=("adaptive",)).raced[0] == "adaptive"  # no model needed
 
 
 def _race(win, crash=False, gap=0.0):
@@ -52,7 +60,7 @@ def _race(win, crash=False, gap=0.0):
 
 
 def test_summary_rates_oracle_and_pairing(model_path):
-    config = EvalConfig(model=str(model_path), alphas=(0.1, 10.0))
+    config = EvalConfig(model=str(model_path), strategies=("meta",), alphas=(0.1, 10.0))
     # blind: alpha 0.1 wins 2/2, alpha 10 wins 0/2; yielding: 0.1 wins 0/2, 10 wins 1/2; meta wins 3 of 4
     rows = [("blind", _race(True, gap=1.0), _race(True, gap=0.5), _race(False, True, -1.0)),
             ("blind", _race(True, gap=2.0), _race(True, gap=0.4), _race(False, gap=-0.2)),
@@ -71,15 +79,19 @@ def test_summary_rates_oracle_and_pairing(model_path):
     assert s["best_fixed"]["overall"]["wins"] == 3  # 2 blind with 0.1, 1 yielding with 10
     assert s["best_fixed"]["by_opponent"]["yielding"]["mean_final_gap"] == pytest.approx(0.0)
     p = res["paired_vs_meta"]["alpha=10"]
-    assert (p["both_win"], p["only_meta"], p["only_fixed"], p["neither"]) == (0, 3, 1, 0)
-    assert res["meta_geometric_mean_alpha"]["blind"] == pytest.approx(2.0)
+    assert (p["both_win"], p["only_strategy"], p["only_reference"], p["neither"]) == (0, 1, 3, 0)
+    # the best single alpha in hindsight: 0.1 wins 2 of 4, 10 wins 1
+    assert res["best_single_alpha"] == 0.1 and "alpha=0.1" not in res["paired_vs_best_single_alpha"]
+    p = res["paired_vs_best_single_alpha"]["meta"]
+    assert (p["both_win"], p["only_strategy"], p["only_reference"], p["neither"], p["p_value"]) == (2, 1, 0, 1, 1.0)
+    assert res["geometric_mean_alpha"]["meta"]["blind"] == pytest.approx(2.0)
     table = markdown_table(res)
-    assert "| meta | 75.0% |" in table and "| best_fixed | 75.0% |" in table
+    assert "| meta | 75.0% |" in table and "| best_fixed | 75.0% |" in table and "McNemar p vs alpha=0.1" in table
 
 
 def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):
-    args = ["evaluate", "--model", str(model_path), "--episodes", "2", "--alphas", "1", "--steps", "3",
-            "--population", "blind,switching"]
+    args = ["evaluate", "--strategies", "meta", "--model", str(model_path), "--episodes", "2", "--alphas", "1",
+            "--steps", "3", "--population", "blind,switching"]
     assert main(args + ["--workers", "1", "--out", str(tmp_path / "one")]) == 0
     assert main(args + ["--workers", "2", "--out", str(tmp_path / "two")]) == 0
     one = json.loads((tmp_path / "one" / "results.json").read_text())
@@ -91,7 +103,7 @@ def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):
         assert r["best_fixed"] == r["alpha=1"]
     wins = sum(r["meta"]["win"] for r in one["records"])
     assert one["strategies"]["meta"]["overall"]["wins"] == wins
-    for figure in ("win_rate_by_opponent.png", "meta_alpha_over_time.png"):
+    for figure in ("win_rate_by_opponent.png", "alpha_over_time.png"):
         assert (tmp_path / "one" / figure).read_bytes()[:4] == b"\x89PNG"
     assert "| meta |" in (tmp_path / "one" / "table.md").read_text()
     with pytest.raises(SystemExit) as bad_workers:  # argparse: "argument --workers: must be a positive integer"
@@ -100,9 +112,87 @@ def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):
 
 
 def test_oracle_breaks_win_ties_by_mean_gap(model_path):
-    config = EvalConfig(model=str(model_path), alphas=(0.1, 10.0))
+    config = EvalConfig(model=str(model_path), strategies=("meta",), alphas=(0.1, 10.0))
     records = [{"index": i, "opponent": {"kind": "blind"}, "meta": {**_race(False, gap=-1.0), "alphas": [1.0]},
                 "alpha=0.1": _race(False, gap=-0.9 + 0.1 * i), "alpha=10": _race(False, gap=-0.5)} for i in range(2)]
     res = summarize(config, records)
     assert res["best_fixed_alpha"] == {"blind": 10.0}
     assert res["strategies"]["best_fixed"]["overall"]["mean_final_gap"] == pytest.approx(-0.5)
+
+
+@pytest.fixture(scope="module", params=["corner", "paper_mc"])
+def tiny(request, tmp_path_factory):
+    """A tiny real evaluation without a policy: adaptive and two fixed alphas, 3 cases of 3 steps."""
+    config = EvalConfig(model="/nonexistent.zip", episodes=3, seed=5, population="normalized,switching,blind",
+                        strategies=("adaptive",), alphas=(0.05, 1.0), scenario=request.param, steps=3)
+    out = tmp_path_factory.mktemp(f"evaluate_{request.param}")
+    return config, run_evaluation(config, out, progress=False), out
+
+
+def test_tiny_evaluation_schema_and_files(tiny):
+    config, results, out = tiny
+    assert json.loads((out / "results.json").read_text())["strategies"] == results["strategies"]
+    assert results["complete"] and results["races"] == 3 and results["config"]["scenario"] == config.scenario
+    names = ["adaptive", "alpha=0.05", "alpha=1", "best_fixed"]
+    assert list(results["strategies"]) == names
+    for name in names:
+        assert results["strategies"][name]["overall"]["races"] == 3
+        assert set(results["strategies"][name]["by_opponent"]) == {"normalized", "switching", "blind"}
+    for r in results["records"]:
+        for name in names:
+            assert {"win", "crash", "offtrack", "final_gap", "initial_gap", "steps"} <= set(r[name])
+        assert len(r["adaptive"]["alphas"]) == len(r["adaptive"]["alpha_hat"]) == r["adaptive"]["steps"] == 3
+        assert "alphas" not in r["alpha=1"]
+    assert "paired_vs_meta" not in results and set(results["geometric_mean_alpha"]) == {"adaptive"}
+    for figure in ("win_rate_by_opponent.png", "alpha_over_time.png"):
+        assert (out / figure).read_bytes()[:4] == b"\x89PNG"
+    assert "| adaptive |" in (out / "table.md").read_text()
+
+
+def test_tiny_evaluation_races_every_strategy_from_the_same_start(tiny):
+    config, results, _ = tiny
+    for record, case in zip(results["records"], sample_cases(config)):
+        for car, state in case.start.items():
+            np.testing.assert_allclose(record["start"][car], state)
+        assert record["opponent"]["kind"] == case.opponent.kind
+        assert len({record[name]["initial_gap"] for name in config.raced}) == 1
+
+
+def test_tiny_evaluation_mcnemar_matches_the_wins(tiny):
+    config, results, _ = tiny
+    records = results["records"]
+    single = fixed_name(results["best_single_alpha"])
+    assert results["best_single_alpha"] == best_alpha(config.alphas, records)
+    assert set(results["paired_vs_best_single_alpha"]) == {"adaptive", "alpha=0.05", "alpha=1", "best_fixed"} - {single}
+    for name, p in results["paired_vs_best_single_alpha"].items():
+        assert 0.0 <= p["p_value"] <= 1.0
+        assert p["both_win"] + p["only_strategy"] == results["strategies"][name]["overall"]["wins"]
+        assert p["both_win"] + p["only_reference"] == results["strategies"][single]["overall"]["wins"]
+        assert p["both_win"] + p["only_strategy"] + p["only_reference"] + p["neither"] == 3
+    itself = paired_test(records, "adaptive", "adaptive")
+    assert itself["p_value"] == 1.0 and itself["only_strategy"] == itself["only_reference"] == 0
+
+
+def test_cli_needs_no_model_without_meta(tmp_path):
+    assert main(["evaluate", "--strategies", "", "--model", "/nonexistent.zip", "--episodes", "1", "--alphas", "1",
+                 "--steps", "2", "--out", str(tmp_path)]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert list(results["strategies"]) == ["alpha=1", "best_fixed"]
+    assert not (tmp_path / "alpha_over_time.png").exists()
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--strategies", "meta,robots"], "unknown strategy 'robots'; use meta and/or adaptive"),
+    (["--strategies", "meta", "--model", "/nonexistent.zip"], "no trained alpha policy at /nonexistent.zip"),
+    (["--alphas", "1", "1"], "fixed alphas must not repeat a value"),
+    (["--scenario", "moon"], "argument --scenario: invalid choice: 'moon'"),
+    (["--alphas", "0"], "argument --alphas: must be a positive number"),
+])
+def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
+    try:
+        code = main(["evaluate", *argv, "--out", str(tmp_path)])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert text in err[-1] and err[-1].startswith("gne-race evaluate: error: ")

@@ -1,4 +1,4 @@
-"""``gne-race evaluate``: the alpha meta-policy vs fixed alphas (see :mod:`gne_racing_env.study.evaluate`)."""
+"""``gne-race evaluate``: ego alpha strategies vs fixed alphas (see :mod:`gne_racing_env.study.evaluate`)."""
 from __future__ import annotations
 
 import argparse
@@ -7,35 +7,44 @@ from pathlib import Path
 
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS
 
-from ..study.evaluate import FIXED_ALPHAS, EvalConfig, markdown_table, run_evaluation
+from ..study.evaluate import FIXED_ALPHAS, STRATEGIES, EvalConfig, markdown_table, run_evaluation
+from ..study.race import SCENARIOS
 from ..study.runner import BACKENDS
 from . import Command
-from .options import check_output_dir, nonnegative_int, positive_int
+from .options import check_output_dir, nonnegative_int, positive_float, positive_int
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained policy .zip (the shipped one)")
-    parser.add_argument("--episodes", type=int, default=100, help="held-out races")
-    parser.add_argument("--seed", type=nonnegative_int, default=1000, help="seed of the held-out races")
+    parser.add_argument("--strategies", default=",".join(STRATEGIES),
+                        help=f"comma-separated ego strategies raced besides the fixed alphas, of "
+                             f"{', '.join(STRATEGIES)} ('' for the fixed alphas only)")
+    parser.add_argument("--alphas", type=positive_float, nargs="+", default=list(FIXED_ALPHAS),
+                        help="fixed ego alphas to race (the ego's factor over the opponent's)")
+    parser.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper_mc", help="start scenario")
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="the meta strategy's trained policy .zip")
+    parser.add_argument("--episodes", type=positive_int, default=100,
+                        help="held-out cases, each raced by every strategy")
+    parser.add_argument("--seed", type=nonnegative_int, default=1000, help="seed of the held-out cases")
     parser.add_argument("--population", default="mixed", help="opponent types: mixed, gne, fixed or a list")
-    parser.add_argument("--alphas", type=float, nargs="+", default=list(FIXED_ALPHAS), help="fixed alphas to race")
-    parser.add_argument("--steps", type=int, default=RACE_STEPS, help="race steps of 0.1 s")
-    parser.add_argument("--k", type=int, default=None,
-                        help="race steps per policy decision (None: as the policy was trained)")
+    parser.add_argument("--steps", type=positive_int, default=RACE_STEPS, help="race steps of 0.1 s")
+    parser.add_argument("--k", type=positive_int, default=None,
+                        help="race steps per meta policy decision (None: as the policy was trained)")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
 
 
 def _run(args: argparse.Namespace) -> int:
+    strategies = tuple(name.strip() for name in args.strategies.split(",") if name.strip())
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
-                        alphas=tuple(args.alphas), steps=args.steps, k=args.k)
+                        strategies=strategies, alphas=tuple(args.alphas), scenario=args.scenario, steps=args.steps,
+                        k=args.k)
     check_output_dir(args.out)
     results = run_evaluation(config, args.out, workers=args.workers, backend=args.backend)
     print(markdown_table(results))
-    print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'win_rate_by_opponent.png'} "
-          f"and {args.out / 'meta_alpha_over_time.png'}")
+    print(f"wrote results.json, table.md and the figures (.png) to {args.out}")
     return 0
 
 
-COMMAND = Command("evaluate", "the RL alpha meta-policy vs fixed alphas on the opponent population", _add_arguments, _run)
+COMMAND = Command("evaluate", "ego alpha strategies (RL meta-policy, adaptive) vs fixed alphas on the opponent "
+                  "population", _add_arguments, _run)

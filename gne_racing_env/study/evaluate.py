@@ -1,22 +1,41 @@
-"""Evaluate the alpha meta-policy against fixed alphas on the whole opponent population.
+"""Evaluate ego alpha strategies against fixed alphas on the whole opponent population.
 
 Cases are held out from training: each is an opponent (:func:`sample_opponent`, its type
-cycling through the population so that every type gets the same number of races) and a
-paper Monte Carlo start (:func:`sample_paper_mc`), all drawn from one generator seeded with
-``EvalConfig.seed`` (training envs use seeds ``0, 1, ...`` of their own streams; the
-default evaluation seed is 1000). Every case is raced by every *strategy* from the same
-start against the same opponent (a paired comparison):
+cycling through the population so that every type gets the same number of races) and a start
+of the scenario (:data:`~.race.SCENARIOS`: ``paper_mc``, the paper's Monte Carlo start with the
+ego trailing and faster, top speeds (3.0, 2.85) m/s; ``corner``, the two cars side by side 1-2 m
+before a turn of the L track, equal speeds and top speeds), all drawn from one generator seeded
+with ``EvalConfig.seed`` (training envs use seeds ``0, 1, ...`` of their own streams; the
+default evaluation seed is 1000). Every case is raced by every *strategy* from the same start
+against the same opponent (a paired comparison). ``alpha`` is the ego's own shared-multiplier
+factor over the opponent's (``< 1`` aggressive, ``1`` normalized, ``> 1`` yielding). The strategies:
 
-- ``meta``: :class:`agents.MetaAlphaAgent` with the trained policy;
-- ``alpha=<a>``: the GNE-MPC ego with fixed ``a`` for each of ``EvalConfig.alphas``;
+- ``meta`` (optional): :class:`agents.MetaAlphaAgent` with the trained policy (re-picks alpha
+  every ``k`` steps);
+- ``adaptive`` (optional): :class:`agents.AdaptiveGNEAgent` with its default rule (re-sets
+  alpha every step from its :class:`~agents.AlphaEstimator`'s estimate of the opponent's);
+- ``alpha=<a>``: the GNE-MPC ego with fixed ``a`` for each of ``EvalConfig.alphas`` (always);
 - ``best_fixed``: for each opponent type, the fixed alpha with the most wins on that type
   (ties: the larger mean final gap), chosen in hindsight on these very races (an oracle the
-  meta-policy has to match without knowing the type).
+  other strategies have to match without knowing the type).
 
-Outputs (:func:`run_evaluation`): ``results.json`` (per strategy and per opponent type:
-wins, win rate with a 95% Wilson interval, crash rate with its interval, off-track rate,
-mean final gap in m; McNemar tests of meta vs each fixed alpha; every race), ``table.md``,
-``win_rate_by_opponent.png`` and ``meta_alpha_over_time.png``.
+Races are ``EvalConfig.steps`` steps of 0.1 s with no wall-clock budget (``time_limit=inf``):
+the results do not depend on the machine's load or the worker count.
+
+Paired tests (exact McNemar on the wins of the same cases): every strategy against the **best
+single alpha** -- the one fixed alpha with the most wins over all races (ties: the larger mean
+final gap), chosen in hindsight on these very races, which flatters it -- and, when ``meta`` is
+raced, every strategy against ``meta`` (``adaptive`` vs ``meta`` among them).
+
+Outputs (:func:`run_evaluation`): ``results.json`` with ``strategies.NAME.overall`` and
+``strategies.NAME.by_opponent.TYPE`` (wins, win rate with a 95% Wilson interval, crash rate
+with its interval, off-track rate, mean final gap ``s_ego - s_opp`` in m), ``best_fixed_alpha``
+(per type), ``best_single_alpha``, ``paired_vs_best_single_alpha.NAME`` and
+``paired_vs_meta.NAME`` (:func:`paired_test`), ``geometric_mean_alpha.NAME.TYPE`` of ``meta`` and
+``adaptive``, and every race in ``records[i].NAME`` (:meth:`~.race.RaceResult.summary`, plus for
+``meta`` and ``adaptive`` the alpha played at every step, ``alphas``, and for ``adaptive`` its
+estimate of the opponent's alpha, ``alpha_hat``); ``table.md``; ``win_rate_by_opponent.png``
+and, when ``meta`` or ``adaptive`` is raced, ``alpha_over_time.png``.
 """
 from __future__ import annotations
 
@@ -27,55 +46,77 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import EGO, OPPONENT, GNEMPCAgent, MetaAlphaAgent
+from agents import EGO, OPPONENT, AdaptiveGNEAgent, GNEMPCAgent, MetaAlphaAgent
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS, policy_k
 from agents.opponents import ALL_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
 
 from ..checks import positive_float, positive_int
-from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
 from ..racing.vehicle import DT
-from .plots import plot_meta_alphas, plot_win_rates
-from .race import make_race_env, run_race
+from .plots import plot_alphas_over_time, plot_win_rates
+from .race import SCENARIOS, make_race_env, run_race
 from .runner import run_jobs
 from .stats import mcnemar_exact, outcome_rates
 
-FIXED_ALPHAS = (0.05, 0.2, 1.0, 5.0)
+#: Strategies whose ego picks its own alpha while it races (raced besides the fixed alphas).
+STRATEGIES = ("meta", "adaptive")
+#: The default grid of fixed ego alphas.
+FIXED_ALPHAS = (0.02, 0.05, 0.2, 1.0, 5.0, 20.0)
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """What to evaluate. ``steps`` race steps of 0.1 s, ``k`` steps per policy decision
-    (default: the policy's own, :func:`agents.meta_alpha.policy_k`)."""
+    """What to evaluate: ``episodes`` cases of ``scenario`` on ``track`` against ``population``
+    (seed ``seed``), races of ``steps`` steps of 0.1 s, raced by ``strategies`` (a subset of
+    :data:`STRATEGIES`, in order; empty: the fixed alphas only) and by every fixed alpha of
+    ``alphas``. ``model`` is the ``meta`` policy (needed only when ``meta`` is raced), ``k`` its
+    steps per decision (default: the policy's own, :func:`agents.meta_alpha.policy_k`)."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
     seed: int = 1000
     population: str = "mixed"
+    strategies: tuple[str, ...] = STRATEGIES
     alphas: tuple[float, ...] = FIXED_ALPHAS
+    scenario: str = "paper_mc"
     track: str = "L"
     steps: int = RACE_STEPS
     k: int | None = None
-    v_max: tuple[float, float] = PAPER_MC_V_MAX
 
     def __post_init__(self):
         if self.k is None:
             object.__setattr__(self, "k", policy_k(self.model))
         for name in ("episodes", "steps", "k"):
             positive_int(name, getattr(self, name))
-        if not self.alphas:
+        object.__setattr__(self, "strategies", tuple(self.strategies))
+        for name in self.strategies:
+            if name not in STRATEGIES:
+                raise ValueError(f"unknown strategy {name!r}; use {' and/or '.join(STRATEGIES)} "
+                                 "(the fixed alphas are given separately, as alphas)")
+        if len(set(self.strategies)) != len(self.strategies):
+            raise ValueError(f"strategies must not repeat a name, got {self.strategies}")
+        alphas = tuple(positive_float("fixed alpha", a) for a in self.alphas)
+        if not alphas:
             raise ValueError("give at least one fixed alpha")
-        for alpha in self.alphas:
-            positive_float("fixed alpha", alpha)
-        if not Path(self.model).is_file():
+        if len({fixed_name(a) for a in alphas}) != len(alphas):
+            raise ValueError(f"fixed alphas must not repeat a value, got {alphas}")
+        object.__setattr__(self, "alphas", alphas)
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {self.scenario!r}; use one of {', '.join(SCENARIOS)}")
+        if "meta" in self.strategies and not Path(self.model).is_file():
             raise ValueError(f"no trained alpha policy at {self.model}")
         parse_population(self.population)
         make_track(self.track)
 
     @property
-    def strategies(self) -> list[str]:
-        """Raced strategies: ``meta`` then ``alpha=<a>`` per fixed alpha."""
-        return ["meta"] + [fixed_name(a) for a in self.alphas]
+    def v_max(self) -> tuple[float, float] | None:
+        """Top speeds (m/s) of ego and opponent in the scenario (``None``: the env's equal default)."""
+        return SCENARIOS[self.scenario][1]
+
+    @property
+    def raced(self) -> list[str]:
+        """Raced strategy names: ``strategies``, then ``alpha=<a>`` per fixed alpha."""
+        return list(self.strategies) + [fixed_name(a) for a in self.alphas]
 
 
 def fixed_name(alpha: float) -> str:
@@ -95,106 +136,147 @@ def sample_cases(config: EvalConfig) -> list[Case]:
     """The held-out cases: opponent types in turn (stratified), alphas and starts seeded."""
     track = make_track(config.track)
     types = parse_population(config.population)
+    sampler = SCENARIOS[config.scenario][0]
     rng = np.random.default_rng(config.seed)
     cases = []
     for i in range(config.episodes):
         spec = sample_opponent(rng, (types[i % len(types)],), config.steps)
-        cases.append(Case(i, spec, sample_paper_mc(track, rng)))
+        cases.append(Case(i, spec, sampler(track, rng)))
     return cases
 
 
+def alpha_trace(ego) -> dict:
+    """What an ego that picks its own alpha played in its last race: ``alphas`` (one per step),
+    and for the adaptive ego its estimate of the opponent's alpha ``alpha_hat`` (one per step);
+    ``{}`` for a fixed alpha."""
+    if isinstance(ego, AdaptiveGNEAgent):
+        return {"alphas": [h["alpha"] for h in ego.history], "alpha_hat": [h["alpha_hat"] for h in ego.history]}
+    if isinstance(ego, MetaAlphaAgent):
+        return {"alphas": list(ego.alphas)}
+    return {}
+
+
 class Evaluator:
-    """Races one case under every strategy; keeps its env, agents and policy between cases."""
+    """Races one case under every strategy; keeps its env and agents (one shared game) between cases."""
 
     def __init__(self, config: EvalConfig):
+        self.config = config
+        self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
+        track, params = self.env.track, self.env.params
+        # no wall-clock budget: the races do not depend on the machine's load or worker count
+        self.fixed = GNEMPCAgent(EGO, track=track, vehicle_params=params, time_limit=math.inf)
+        self.fixed_alphas = {fixed_name(a): a for a in config.alphas}
+        self.egos = {name: self._make_ego(name) for name in config.strategies}
+        self.opponent = Opponent(OPPONENT, track, params, game=self.fixed.game, time_limit=math.inf)
+
+    def _make_ego(self, name: str):
+        """The ego of strategy ``meta`` or ``adaptive``, sharing the fixed ego's game."""
+        track, params, game = self.env.track, self.env.params, self.fixed.game
+        if name == "adaptive":
+            return AdaptiveGNEAgent(EGO, OPPONENT, track=track, vehicle_params=params, game=game,
+                                    time_limit=math.inf, estimator_options={"time_limit": math.inf})
         import torch  # the policy's (rl extra); one thread: a worker forked after torch started
         # its thread pool would otherwise deadlock, and the policy's MLP is tiny
 
         torch.set_num_threads(1)
-        self.config = config
-        self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
-        params = self.env.params
-        # no wall-clock budget: the races do not depend on the machine's load or worker count
-        self.fixed = GNEMPCAgent(EGO, track=self.env.track, vehicle_params=params, time_limit=math.inf)
-        self.meta = MetaAlphaAgent(config.model, EGO, track=self.env.track, k=config.k, steps=config.steps,
-                                   game=self.fixed.game, time_limit=math.inf)
-        self.opponent = Opponent(OPPONENT, self.env.track, params, game=self.fixed.game, time_limit=math.inf)
+        return MetaAlphaAgent(self.config.model, EGO, track=track, k=self.config.k, steps=self.config.steps,
+                              game=game, time_limit=math.inf)
 
     def race(self, case: Case) -> dict:
         self.opponent.set_spec(case.opponent)
         record = {"index": case.index, "opponent": asdict(case.opponent),
                   "start": {a: np.asarray(x).tolist() for a, x in case.start.items()}}
-        for name in self.config.strategies:
-            if name == "meta":
-                ego = self.meta
-            else:
-                ego = self.fixed
-                ego.alpha = float(name.split("=")[1])
+        for name in self.config.raced:
+            if name in self.fixed_alphas:
+                self.fixed.alpha = self.fixed_alphas[name]
+            ego = self.egos.get(name, self.fixed)
             result = run_race(self.env, {EGO: ego, OPPONENT: self.opponent}, case.start, steps=self.config.steps)
-            record[name] = result.summary()
-            if name == "meta":
-                record[name]["alphas"] = list(self.meta.alphas)
+            record[name] = {**result.summary(), **alpha_trace(ego)}
         return record
+
+
+def best_alpha(alphas, records: list[dict]) -> float:
+    """The fixed alpha with the most wins in ``records`` (ties: the larger mean final gap)."""
+    return max(alphas, key=lambda a: (sum(r[fixed_name(a)]["win"] for r in records),
+                                      np.mean([r[fixed_name(a)]["final_gap"] for r in records])))
+
+
+def paired_test(records: list[dict], name: str, reference: str) -> dict:
+    """Exact McNemar test of strategy ``name`` against ``reference`` on the wins of the same cases:
+    ``both_win``, ``only_strategy`` (``name`` won, ``reference`` lost), ``only_reference``,
+    ``neither`` and the two-sided ``p_value``."""
+    test = mcnemar_exact([r[name]["win"] for r in records], [r[reference]["win"] for r in records])
+    return {"both_win": test.both_win, "only_strategy": test.only_a, "only_reference": test.only_b,
+            "neither": test.neither, "p_value": test.p_value}
 
 
 def summarize(config: EvalConfig, records: list[dict]) -> dict:
     """The results document (module docstring) from the raced records."""
     types = sorted({r["opponent"]["kind"] for r in records}, key=ALL_TYPES.index)
     by_type = {t: [r for r in records if r["opponent"]["kind"] == t] for t in types}
-    best = {t: max(config.alphas, key=lambda a: (sum(r[fixed_name(a)]["win"] for r in rows),
-                                                 np.mean([r[fixed_name(a)]["final_gap"] for r in rows])))
-            for t, rows in by_type.items()}
+    best = {t: best_alpha(config.alphas, rows) for t, rows in by_type.items()}
     # The hindsight oracle races each case with the best fixed alpha of the case's type.
     for r in records:
         r["best_fixed"] = r[fixed_name(best[r["opponent"]["kind"]])]
-    names = config.strategies + ["best_fixed"]
+    names = config.raced + ["best_fixed"]
     strategies = {}
     for name in names:
         strategies[name] = {"overall": outcome_rates([r[name] for r in records]),
                             "by_opponent": {t: outcome_rates([r[name] for r in rows]) for t, rows in by_type.items()}}
-    meta_wins = [r["meta"]["win"] for r in records]
-    paired = {}
-    for name in names[1:]:
-        test = mcnemar_exact([r[name]["win"] for r in records], meta_wins)
-        paired[name] = {"both_win": test.both_win, "only_meta": test.only_b, "only_fixed": test.only_a,
-                        "neither": test.neither, "p_value": test.p_value}
-    meta_alphas = {t: float(np.exp(np.mean([np.log(a) for r in rows for a in r["meta"]["alphas"]])))
-                   for t, rows in by_type.items()}
-    return {"config": {**asdict(config), "alphas": list(config.alphas), "v_max": list(config.v_max)},
-            "races": len(records), "opponent_types": types, "best_fixed_alpha": best,
-            "meta_geometric_mean_alpha": meta_alphas, "strategies": strategies, "paired_vs_meta": paired,
-            "records": records}
+    single = best_alpha(config.alphas, records)
+    references = {"best_single_alpha": fixed_name(single)}
+    if "meta" in config.strategies:
+        references["meta"] = "meta"
+    paired = {f"paired_vs_{key}": {name: paired_test(records, name, ref) for name in names if name != ref}
+              for key, ref in references.items()}
+    geometric = {name: {t: float(np.exp(np.mean([np.log(a) for r in rows for a in r[name]["alphas"]])))
+                        for t, rows in by_type.items()} for name in config.strategies}
+    return {"config": {**asdict(config), "strategies": list(config.strategies), "alphas": list(config.alphas),
+                       "v_max": None if config.v_max is None else list(config.v_max)},
+            "races": len(records), "opponent_types": types, "best_fixed_alpha": best, "best_single_alpha": single,
+            "geometric_mean_alpha": geometric, "strategies": strategies, **paired, "records": records}
+
+
+def _p_value(test: dict | None) -> str:
+    return "-" if test is None else format(test["p_value"], ".3g")
 
 
 def markdown_table(results: dict) -> str:
-    """Overall and per-opponent-type win rates (Wilson 95%), crash rates and mean gaps."""
-    lines = [f"{results['races']} held-out races (seed {results['config']['seed']}), opponent types "
-             f"{', '.join(results['opponent_types'])}; best fixed alpha per type in hindsight: "
-             + ", ".join(f"{t} {a:g}" for t, a in results["best_fixed_alpha"].items()), "",
+    """Overall and per-opponent-type win rates (Wilson 95%), crash rates, mean gaps, McNemar p-values."""
+    c = results["config"]
+    single = results["best_single_alpha"]
+    vs_meta = "paired_vs_meta" in results
+    lines = [f"{results['races']} held-out {c['scenario']} races of {c['steps'] * DT:g} s (seed {c['seed']}), "
+             f"opponent types {', '.join(results['opponent_types'])}; best fixed alpha per type in hindsight "
+             "(best_fixed): " + ", ".join(f"{t} {a:g}" for t, a in results["best_fixed_alpha"].items())
+             + f"; best single alpha in hindsight (most wins over all races, picked on these races): {single:g}", "",
              "| ego strategy | win rate | 95% CI | crash rate | 95% CI | off-track | mean final gap (m) | "
-             "McNemar p vs meta |", "|---|---|---|---|---|---|---|---|"]
+             f"McNemar p vs {fixed_name(single)} |" + (" McNemar p vs meta |" if vs_meta else ""),
+             "|---|---|---|---|---|---|---|---|" + ("---|" if vs_meta else "")]
     for name, s in results["strategies"].items():
         o = s["overall"]
-        p = results["paired_vs_meta"].get(name)
-        lines.append(f"| {name} | {o['win_rate']:.1%} | [{o['win_ci95'][0]:.1%}, {o['win_ci95'][1]:.1%}] | "
-                     f"{o['crash_rate']:.1%} | [{o['crash_ci95'][0]:.1%}, {o['crash_ci95'][1]:.1%}] | "
-                     f"{o['offtrack_rate']:.1%} | {o['mean_final_gap']:+.3f} | "
-                     f"{'-' if p is None else format(p['p_value'], '.3g')} |")
+        row = (f"| {name} | {o['win_rate']:.1%} | [{o['win_ci95'][0]:.1%}, {o['win_ci95'][1]:.1%}] | "
+               f"{o['crash_rate']:.1%} | [{o['crash_ci95'][0]:.1%}, {o['crash_ci95'][1]:.1%}] | "
+               f"{o['offtrack_rate']:.1%} | {o['mean_final_gap']:+.3f} | "
+               f"{_p_value(results['paired_vs_best_single_alpha'].get(name))} |")
+        lines.append(row + (f" {_p_value(results['paired_vs_meta'].get(name))} |" if vs_meta else ""))
     types = results["opponent_types"]
+    per_type = next(iter(results["strategies"].values()))["by_opponent"]
     lines += ["", "Win rate per opponent type (races per type: "
-              + ", ".join(f"{t} {results['strategies']['meta']['by_opponent'][t]['races']}" for t in types) + ")", "",
+              + ", ".join(f"{t} {per_type[t]['races']}" for t in types) + ")", "",
               "| ego strategy | " + " | ".join(types) + " |", "|---|" + "---|" * len(types)]
     for name, s in results["strategies"].items():
         lines.append(f"| {name} | " + " | ".join(f"{s['by_opponent'][t]['win_rate']:.0%}" for t in types) + " |")
-    lines += ["", "Meta-policy's geometric-mean alpha per opponent type: "
-              + ", ".join(f"{t} {a:.3g}" for t, a in results["meta_geometric_mean_alpha"].items())]
+    for name, alphas in results["geometric_mean_alpha"].items():
+        lines += ["", f"Geometric-mean alpha of {name} per opponent type: "
+                  + ", ".join(f"{t} {a:.3g}" for t, a in alphas.items())]
     return "\n".join(lines) + "\n"
 
 
 def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, backend: str = "local",
                    progress: bool = True) -> dict:
     """Race every case, write ``results.json``, ``table.md``, ``win_rate_by_opponent.png`` and
-    ``meta_alpha_over_time.png`` to ``out``.
+    (when ``meta`` or ``adaptive`` is raced) ``alpha_over_time.png`` to ``out``.
 
     On Ctrl-C the cases finished so far are summarized and saved (``"complete": false``, no
     figures) before ``KeyboardInterrupt`` propagates.
@@ -203,7 +285,8 @@ def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, backend: str
     out.mkdir(parents=True, exist_ok=True)
     records: list[dict] = []
     try:
-        for record in run_jobs(Evaluator, config, sample_cases(config), workers, backend, progress, "evaluation"):
+        for record in run_jobs(Evaluator, config, sample_cases(config), workers, backend, progress, "evaluation",
+                               "case"):
             records.append(record)
     finally:
         if records:
@@ -212,5 +295,6 @@ def run_evaluation(config: EvalConfig, out: Path, workers: int = 1, backend: str
             (out / "results.json").write_text(json.dumps(results, indent=1))
             (out / "table.md").write_text(markdown_table(results))
     plot_win_rates(results, out / "win_rate_by_opponent.png")
-    plot_meta_alphas(results, out / "meta_alpha_over_time.png", DT)
+    if config.strategies:
+        plot_alphas_over_time(results, out / "alpha_over_time.png", DT)
     return results

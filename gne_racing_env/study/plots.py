@@ -71,7 +71,7 @@ def plot_win_rates(results: dict, path: Path) -> None:
         bottom.bar(x, [r["mean_final_gap"] for r in rows], width, color=color)
     top.set_ylabel("ego win rate")
     top.set_ylim(0, 1)
-    top.set_title("Meta-policy vs fixed alpha per opponent type (95% Wilson intervals)")
+    top.set_title("Ego strategies per opponent type (95% Wilson intervals)")
     top.legend(fontsize=8, ncol=3)
     bottom.axhline(0.0, color="grey", lw=0.8)
     bottom.set_ylabel("mean final gap (m)")
@@ -81,40 +81,49 @@ def plot_win_rates(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_meta_alphas(results: dict, path: Path, dt: float) -> None:
-    """The meta-policy's alpha over the race (log scale), one panel per opponent type: every
-    race thin, the median over the races still running bold; for switching opponents coloured by which way
-    they switch; ``dt`` is the race step (s). Shows whether the policy tells the opponents
-    apart and reacts to a switch."""
-    types = results["opponent_types"]
-    fig, axes = plt.subplots(1, len(types), figsize=(2.8 * len(types), 3.2), sharey=True, squeeze=False)
-    for ax, kind in zip(axes[0], types):
-        records = [r for r in results["records"] if r["opponent"]["kind"] == kind]
-        groups = {"": records}
-        if kind == "switching":
-            groups = {"aggressive -> yielding": [r for r in records if r["opponent"]["alpha"] < 1],
-                      "yielding -> aggressive": [r for r in records if r["opponent"]["alpha"] >= 1]}
-        for j, (label, rows) in enumerate(groups.items()):
-            color = "black" if not label else f"C{j}"
-            runs = [np.asarray(r["meta"]["alphas"]) for r in rows if r["meta"]["alphas"]]
-            for a in runs:
-                ax.plot(dt * np.arange(a.size), a, color=color, lw=0.4, alpha=0.25)
-            if runs:
-                padded = np.full((len(runs), max(a.size for a in runs)), np.nan)
-                for i, a in enumerate(runs):
-                    padded[i, :a.size] = a
-                ax.plot(dt * np.arange(padded.shape[1]), np.nanmedian(padded, axis=0), color=color, lw=2,
-                        label=label or None)
-        if kind == "switching":
-            ax.legend(fontsize=7)
-        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
-        ax.set_yscale("log")
-        ax.set_title(kind)
+def plot_alphas_over_time(results: dict, path: Path, dt: float) -> None:
+    """The alpha each self-picking ego strategy (``meta``, ``adaptive``: those of
+    ``results["geometric_mean_alpha"]``) played over the race (log scale): one row per strategy,
+    one panel per opponent type; every race thin, the median over the races still running bold;
+    for switching opponents coloured by which way they switch; ``dt`` is the race step (s).
+    Shows whether a strategy tells the opponents apart and reacts to a switch."""
+    names, types = list(results["geometric_mean_alpha"]), results["opponent_types"]
+    fig, axes = plt.subplots(len(names), len(types), figsize=(2.8 * len(types), 3.2 * len(names)), sharey=True,
+                             squeeze=False)
+    for row, name in zip(axes, names):
+        for ax, kind in zip(row, types):
+            _plot_alpha_runs(ax, [r for r in results["records"] if r["opponent"]["kind"] == kind], name, kind, dt)
+            ax.set_title(f"{name} vs {kind}")
+        row[0].set_ylabel(f"{name} alpha")
+    for ax in axes[-1]:
         ax.set_xlabel("time (s)")
-    axes[0][0].set_ylabel("meta-policy alpha")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _plot_alpha_runs(ax, records: list[dict], name: str, kind: str, dt: float) -> None:
+    """One panel of :func:`plot_alphas_over_time`: strategy ``name``'s alphas in ``records`` (all
+    against opponents of type ``kind``)."""
+    groups = {"": records}
+    if kind == "switching":
+        groups = {"aggressive -> yielding": [r for r in records if r["opponent"]["alpha"] < 1],
+                  "yielding -> aggressive": [r for r in records if r["opponent"]["alpha"] >= 1]}
+    for j, (label, rows) in enumerate(groups.items()):
+        color = "black" if not label else f"C{j}"
+        runs = [np.asarray(r[name]["alphas"]) for r in rows if r[name]["alphas"]]
+        for a in runs:
+            ax.plot(dt * np.arange(a.size), a, color=color, lw=0.4, alpha=0.25)
+        if runs:
+            padded = np.full((len(runs), max(a.size for a in runs)), np.nan)
+            for i, a in enumerate(runs):
+                padded[i, :a.size] = a
+            ax.plot(dt * np.arange(padded.shape[1]), np.nanmedian(padded, axis=0), color=color, lw=2,
+                    label=label or None)
+    if kind == "switching":
+        ax.legend(fontsize=7)
+    ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+    ax.set_yscale("log")
 
 
 def plot_sweep(result, out_dir: str | Path) -> list[Path]:

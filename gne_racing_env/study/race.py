@@ -22,7 +22,7 @@ from agents import EGO, OPPONENT, AdaptiveGNEAgent, BlindMPCAgent, GNEMPCAgent, 
 
 from ..checks import positive_int
 from ..envs import parallel_env
-from ..racing.scenarios import PAPER_MC_V_MAX
+from ..racing.scenarios import PAPER_MC_V_MAX, sample_corner, sample_paper_mc
 from ..racing.track import Track
 
 
@@ -179,6 +179,12 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
     if kind == "ibr":
         return IBRAgent(agent_id, track=track, vehicle_params=vehicle_params)
     raise ValueError(f"unknown agent kind {kind!r}; available: {', '.join(AGENT_KINDS)}")
+
+
+#: The studies' start scenarios: name -> (start sampler ``(track, rng) -> {car: 6-state}``, top
+#: speeds (m/s) of ego and opponent; ``None``: the env's equal default). ``paper_mc``: the paper's
+#: start, the ego trailing and faster; ``corner``: side by side 1-2 m before a turn, equal speeds.
+SCENARIOS = {"paper_mc": (sample_paper_mc, PAPER_MC_V_MAX), "corner": (sample_corner, None)}
 
 
 def make_race_env(track, v_max=PAPER_MC_V_MAX, render_mode=None, steps: int = 20):

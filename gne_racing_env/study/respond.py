@@ -7,9 +7,9 @@ own factor over the other's). So every cell sees the same starts (a paired desig
 outcome differs from another's only through the alphas. Races have no wall-clock budget
 (``time_limit=inf``): the map does not depend on the machine's load or the worker count.
 
-Scenarios: ``paper_mc`` (the paper's start, ego trailing and faster, top speeds
-:data:`PAPER_MC_V_MAX`) and ``corner`` (:func:`sample_corner`: side by side before a turn,
-equal speeds and top speeds).
+Scenarios (:data:`~.race.SCENARIOS`): ``paper_mc`` (the paper's start, ego trailing and faster,
+top speeds :data:`PAPER_MC_V_MAX`) and ``corner`` (:func:`sample_corner`: side by side before a
+turn, equal speeds and top speeds).
 
 From the map (:func:`summarize`):
 
@@ -38,15 +38,12 @@ from agents import EGO, OPPONENT, GNEMPCAgent
 
 from ..checks import positive_float, positive_int
 from ..envs import parallel_env
-from ..racing.scenarios import PAPER_MC_V_MAX, sample_corner, sample_paper_mc
 from ..racing.track import make_track
 from .plots import plot_response_map
-from .race import run_race
+from .race import SCENARIOS, run_race
 from .runner import run_jobs
 from .stats import outcome_rates
 
-#: Scenario name -> (start sampler, top speeds of ego and opponent; None: the env's equal default).
-SCENARIOS = {"paper_mc": (sample_paper_mc, PAPER_MC_V_MAX), "corner": (sample_corner, None)}
 #: The default grid: 7 log-spaced alphas over [0.02, 50] with 1 (normalized) in the middle.
 DEFAULT_ALPHAS = tuple(float(a) for a in np.round(np.logspace(np.log10(0.02), np.log10(50), 7), 4))
 
