@@ -25,15 +25,23 @@ from ..checks import positive_int
 BACKENDS = ("local", "ray")
 
 _WORKER = None
+_WORKER_ERROR: Exception | None = None
 
 
 def _init_worker(worker_class, config) -> None:
-    global _WORKER
+    """Build this process's worker; an error is kept and raised by its first race, so that it
+    reaches the caller as itself (a pool whose initializer raises only says it broke)."""
+    global _WORKER, _WORKER_ERROR
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER = worker_class(config)
+    try:
+        _WORKER = worker_class(config)
+    except Exception as exc:  # noqa: BLE001 -- re-raised in the parent by _race_in_worker
+        _WORKER_ERROR = exc
 
 
 def _race_in_worker(job):
+    if _WORKER_ERROR is not None:
+        raise _WORKER_ERROR
     return _WORKER.race(job)
 
 
