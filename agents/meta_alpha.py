@@ -1,38 +1,23 @@
 """The RL meta-policy agent: a GNE-MPC agent whose ``alpha`` a trained policy picks online.
 
-The policy is a stable-baselines3 model trained on the ``AlphaSelect-v0`` task
-(:mod:`gne_racing_env.study.alpha_select`, ``train/train_alpha.py``). Every ``k`` steps the
+The policy is a stable-baselines3 model trained on the ``AlphaSelect-v0`` or ``AlphaSelect-v1``
+task (:mod:`gne_racing_env.study.alpha_select`, ``train/train_alpha.py``). Every ``k`` steps the
 agent builds the task's observation from the states it sees with :class:`AlphaObserver`
-(the task env uses the same class, so the policy sees the same thing in both), asks the
-policy for a deterministic action and sets ``alpha = action_to_alpha(action)``; then it
-plays the GNE-MPC step with that alpha. Works in ``parallel_env`` loops and in
+(the task env builds its observer with the same :func:`make_observer`, so the policy sees the
+same thing in both), asks the policy for a deterministic action and sets
+``alpha = action_to_alpha(action)``; then it plays the GNE-MPC step with that alpha. Which
+observation a policy needs (:data:`OBS_DIMS`: ``v0``, the cars' states; ``v1``, also the
+:class:`~agents.alpha_estimator.AlphaEstimator`'s reading of the opponent) follows from its
+observation size (:func:`observation_version`). Works in ``parallel_env`` loops and in
 :func:`gne_racing_env.study.race.run_race` (which calls :meth:`reset` before every race).
-The default policy (:data:`DEFAULT_MODEL`) ships with the package.
+The default policy (:data:`DEFAULT_MODEL`, a ``v0`` policy) ships with the package.
 
 **Action**: one float in ``[-1, 1]``, mapped log-uniformly to ``alpha`` in
 ``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`action_to_alpha`; ``0`` is ``alpha = 1``).
 Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
 
-**Observation** (float32, length :data:`OBS_DIM`), built by :class:`AlphaObserver` (shared
-with :class:`agents.MetaAlphaAgent`) from the cars' states only::
-
-    [0]  gap          s_ego - s_opp (m), the shortest signed distance along the track
-    [1]  e_y_ego / H  ego lateral offset over the half width (left positive)
-    [2]  e_y_opp / H  opponent lateral offset over the half width
-    [3]  v_ego        ego speed (m/s)
-    [4]  dv           v_opp - v_ego (m/s)
-    [5]  e_psi_ego    ego heading error (rad)
-    [6]  e_psi_opp    opponent heading error (rad)
-    [7:10] kappa      track curvature at s_ego + 0.5, 1, 2 m (1/m)
-    [10] acc_opp      the opponent's acceleration over the last step (m/s^2)
-    [11] yield_opp    the opponent's lateral speed away from the ego over the last step
-                      (m/s; > 0: it moves out of the ego's way)
-    [12] acc_ema      exponential average of acc_opp (weight EMA_WEIGHT on the newest)
-    [13] yield_ema    exponential average of yield_opp
-    [14] action       the ego's current alpha as an action value (log scale, 0 = alpha 1)
-    [15] time_left    race steps left over the race length (1 at the start, 0 at the end)
-
-The behaviour entries are 0 before the first step.
+**Observation**: float32, :data:`OBS_DIMS` entries (16 for ``v0``, 19 for ``v1``); the layout,
+units and scaling are documented in :mod:`gne_racing_env.study.alpha_select`.
 """
 from __future__ import annotations
 
@@ -43,14 +28,22 @@ from pathlib import Path
 import numpy as np
 
 from gne_racing_env.checks import positive_int
+from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import DT
 
+from .alpha_estimator import AlphaEstimator
 from .base import EGO, OPPONENT
 from .gne_mpc import GNEMPCAgent
 
 ALPHA_MIN, ALPHA_MAX = 0.02, 50.0
+#: Length of the ``v0`` observation (the cars' states only).
 OBS_DIM = 16
+#: Observation lengths by version: ``v1`` adds the estimator's three entries to ``v0``'s.
+OBS_DIMS = {"v0": OBS_DIM, "v1": OBS_DIM + 3}
+#: ``log alpha`` over this is the action scale of :func:`alpha_to_action`: ``[-1, 1]`` over
+#: ``[ALPHA_MIN, ALPHA_MAX]`` (the range is symmetric about 1 in log space).
+LOG_ALPHA_SCALE = math.log(ALPHA_MAX / ALPHA_MIN) / 2
 #: Default race length in steps of 0.1 s (6 s).
 RACE_STEPS = 60
 LOOKAHEAD = (0.5, 1.0, 2.0)
@@ -81,21 +74,36 @@ def alpha_to_action(alpha: float) -> float:
 
 
 class AlphaObserver:
-    """Builds the alpha policy's observation (module docstring) from a stream of states.
+    """Builds the alpha policy's observation (:mod:`gne_racing_env.study.alpha_select`) from a
+    stream of states.
 
     Call :meth:`reset` with the start states, :meth:`update` with the states after every race
     step (``dt`` s apart), :meth:`observation` whenever a decision is due. The env and
-    :class:`agents.MetaAlphaAgent` both use it, so the policy sees the same thing in both.
+    :class:`agents.MetaAlphaAgent` both build it with :func:`make_observer`, so the policy sees
+    the same thing in both. With an ``estimator`` (an :class:`AlphaEstimator` of ``opponent``,
+    the ``v1`` observation) the observer feeds it the same states and appends its reading.
     """
 
-    def __init__(self, track: Track, dt: float = DT, ego: str = EGO, opponent: str = OPPONENT):
+    def __init__(self, track: Track, dt: float = DT, ego: str = EGO, opponent: str = OPPONENT,
+                 estimator: AlphaEstimator | None = None):
         self.track, self.dt, self.ego, self.opponent = track, float(dt), ego, opponent
+        self.estimator = estimator
+        self.version = "v0" if estimator is None else "v1"
         self.reset(None)
+
+    @property
+    def dim(self) -> int:
+        """Length of the observation (:data:`OBS_DIMS` of :attr:`version`)."""
+        return OBS_DIMS[self.version]
 
     def reset(self, states) -> None:
         """Start a race from ``states`` (``{car: 6-state}``; ``None`` only clears)."""
         self._previous = None if states is None else self._pair(states)
         self._behaviour = np.zeros(4)  # acc, yield, acc_ema, yield_ema
+        if self.estimator is not None:
+            self.estimator.reset()
+            if states is not None:
+                self.estimator.update(states)
 
     def _pair(self, states) -> tuple[np.ndarray, np.ndarray]:
         try:
@@ -120,6 +128,8 @@ class AlphaObserver:
         self._behaviour = np.array([acc, lateral, EMA_WEIGHT * acc + (1 - EMA_WEIGHT) * b[2],
                                     EMA_WEIGHT * lateral + (1 - EMA_WEIGHT) * b[3]])
         self._previous = (ego, opp)
+        if self.estimator is not None:
+            self.estimator.update(states)
 
     def observation(self, alpha: float, time_left: float) -> np.ndarray:
         """The observation for the latest states, the ego's current ``alpha`` and ``time_left`` in [0, 1]."""
@@ -130,7 +140,41 @@ class AlphaObserver:
         kappa = [self.track.kappa_theta_scalar(ego[2] + d)[0] for d in LOOKAHEAD]
         row = [self.track.signed_gap(ego[2], opp[2]), ego[3] / H, opp[3] / H, ego[0], opp[0] - ego[0],
                ego[1], opp[1], *kappa, *self._behaviour, alpha_to_action(alpha), time_left]
+        if self.estimator is not None:
+            row += self._estimate()
         return np.array(row, dtype=np.float32)
+
+    def _estimate(self) -> list[float]:
+        """The ``v1`` entries: log alpha_hat and its 90% interval's log width, both over
+        :data:`LOG_ALPHA_SCALE`, and ``informative`` (0 or 1)."""
+        est = self.estimator
+        low, high = est.interval(0.9)
+        return [math.log(est.alpha) / LOG_ALPHA_SCALE, math.log(high / low) / LOG_ALPHA_SCALE,
+                float(est.informative)]
+
+
+def make_observer(version: str, game: RacingGame, ego: str = EGO, opponent: str = OPPONENT,
+                  time_limit: float | None = None) -> AlphaObserver:
+    """The observer of observation ``version`` (a key of :data:`OBS_DIMS`) for ``ego`` on
+    ``game``'s track; for ``v1`` with an :class:`AlphaEstimator` of ``opponent`` that shares
+    ``game`` (its replicas' per-solve wall limit ``time_limit`` s; ``None``: the estimator's default)."""
+    if version not in OBS_DIMS:
+        raise ValueError(f"unknown observation version {version!r}; use one of {', '.join(OBS_DIMS)}")
+    estimator = None
+    if version == "v1":
+        limit = {} if time_limit is None else {"time_limit": time_limit}
+        estimator = AlphaEstimator(ego, opponent, game=game, **limit)
+    return AlphaObserver(game.track, game.dt, ego, opponent, estimator)
+
+
+def observation_version(model) -> str:
+    """The observation (``v0`` or ``v1``) a policy was trained on, from its observation size
+    (``model.observation_space``, as every SB3 model has); ``ValueError`` for another size."""
+    size = int(np.prod(model.observation_space.shape))
+    for version, dim in OBS_DIMS.items():
+        if size == dim:
+            return version
+    raise ValueError(f"the policy observes {size} numbers; known observations: {OBS_DIMS}")
 
 
 def load_policy(model_path: str | Path):
@@ -166,10 +210,13 @@ class MetaAlphaAgent(GNEMPCAgent):
         k: steps between alpha decisions (the env's ``k``); default: the ``k`` the policy was
             trained with (:func:`policy_k`).
         steps: the race length in steps (the observation's time left is ``1 - t / steps``).
-        model: a loaded SB3 model to use instead of ``model_path`` (agents can share one).
-        **kwargs: passed to :class:`GNEMPCAgent` (``vehicle_params``, ``game``, ...).
+        model: a loaded SB3 model to use instead of ``model_path`` (agents can share one); its
+            observation size says which observation it needs (:func:`observation_version`).
+        **kwargs: passed to :class:`GNEMPCAgent` (``vehicle_params``, ``game``, ``time_limit``,
+            ...); a ``v1`` policy's estimator shares the game and the ``time_limit``.
 
-    ``alphas`` lists the alpha used at every step of the current race.
+    ``alphas`` lists the alpha used at every step of the current race; ``observer`` is the
+    :class:`AlphaObserver` (``observer.estimator`` the estimator of a ``v1`` policy).
     """
 
     def __init__(self, model_path: str | Path | None = DEFAULT_MODEL, agent_id: str = EGO, track="L",
@@ -185,12 +232,12 @@ class MetaAlphaAgent(GNEMPCAgent):
             model = load_policy(model_path)
         super().__init__(agent_id, track=track, alpha=1.0, **kwargs)
         self.model, self.k, self.steps = model, k, steps
-        self.observer = AlphaObserver(self.game.track, self.game.dt, ego=agent_id, opponent=opponent)
+        self.observer = make_observer(observation_version(model), self.game, agent_id, opponent, self.time_limit)
         self.alphas: list[float] = []
         self._t = 0
 
     def reset(self) -> None:
-        """A new race: alpha back to 1, the observation history and step counter cleared."""
+        """A new race: alpha back to 1, the observation history (and estimator) and step counter cleared."""
         super().reset()
         self.alpha, self._t, self.alphas = 1.0, 0, []
         self.observer.reset(None)

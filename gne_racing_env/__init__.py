@@ -15,15 +15,18 @@ The racing env is importable from the top level (loaded on first use, so that
     from gne_racing_env import parallel_env
     env = parallel_env(track="L", n_cars=2, render_mode=None)
 
-Importing the package registers the Gymnasium id ``AlphaSelect-v0`` (the task env's module,
-:mod:`gne_racing_env.study.alpha_select`, loads on ``gymnasium.make``).
+Importing the package registers the Gymnasium ids ``AlphaSelect-v0`` and ``AlphaSelect-v1``
+(the task env's module, :mod:`gne_racing_env.study.alpha_select`, loads on ``gymnasium.make``).
 """
 import gymnasium as _gymnasium
 
 __version__ = "0.1.0"
 
-if "AlphaSelect-v0" not in _gymnasium.registry:
-    _gymnasium.register(id="AlphaSelect-v0", entry_point="gne_racing_env.study.alpha_select:AlphaSelectEnv")
+for _version in ("v0", "v1"):
+    if f"AlphaSelect-{_version}" not in _gymnasium.registry:
+        _gymnasium.register(id=f"AlphaSelect-{_version}", entry_point="gne_racing_env.study.alpha_select:AlphaSelectEnv",
+                            kwargs={"version": _version})
+del _version
 
 _LAZY = {"parallel_env": "envs", "env": "envs", "RacingEnv": "envs", "save_episode": "envs",
          "Track": "racing", "make_track": "racing", "TRACK_NAMES": "racing", "Vehicle": "racing",

@@ -1,20 +1,29 @@
-"""AlphaSelect-v0: action map, observation builder, opponent population, the env's contract."""
+"""AlphaSelect-v0/-v1: action map, observation builder, opponent population, the env's contract."""
 import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0)
-from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, EMA_WEIGHT, OBS_DIM, AlphaObserver, action_to_alpha, alpha_to_action
+import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0 and -v1)
+from agents.meta_alpha import (ALPHA_MAX, ALPHA_MIN, EMA_WEIGHT, LOG_ALPHA_SCALE, OBS_DIM, OBS_DIMS, AlphaObserver,
+                               action_to_alpha, alpha_to_action, make_observer)
 from agents.opponents import (ALPHA_RANGES, OPPONENT_TYPES, OpponentSpec, parse_population, sample_opponent,
                               switch_steps)
 from gne_racing_env.racing.track import make_track
-from gne_racing_env.study.alpha_select import CRASH_PENALTY, WIN_REWARD, AlphaSelectEnv
+from gne_racing_env.study.alpha_select import (CRASH_PENALTY, CRASH_PENALTY_V1, WIN_REWARD, AlphaSelectEnv,
+                                               crash_penalty_of)
 
 
 @pytest.fixture(scope="module")
 def env():
     e = gymnasium.make("AlphaSelect-v0", steps=20).unwrapped  # short races keep the suite fast
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def env_v1():
+    e = gymnasium.make("AlphaSelect-v1", steps=6).unwrapped
     yield e
     e.close()
 
@@ -76,6 +85,18 @@ def test_observer_bad_input():
         obs.reset({"car_0": _state(track, 1, 0, 0), "car_1": [np.nan] * 6})
 
 
+def test_make_observer_versions():
+    from agents import GNEMPCAgent
+
+    game = GNEMPCAgent("car_0").game
+    v0, v1 = make_observer("v0", game), make_observer("v1", game, time_limit=3.0)
+    assert (v0.version, v0.dim, v0.estimator) == ("v0", OBS_DIM, None)
+    assert (v1.version, v1.dim) == ("v1", OBS_DIMS["v1"]) == ("v1", OBS_DIM + 3)
+    assert v1.estimator.game is game and v1.estimator.replicas[0].time_limit == 3.0
+    with pytest.raises(ValueError, match="unknown observation version"):
+        make_observer("v2", game)
+
+
 # ---------------------------------------------------------------- opponent population
 def test_population_names_and_errors():
     assert parse_population("mixed") == OPPONENT_TYPES
@@ -115,6 +136,40 @@ def test_registered_and_check_env(env):
     assert "AlphaSelect-v0" in gymnasium.registry
     check_env(env, skip_render_check=True)
     assert env.action_space.shape == (1,) and env.observation_space.shape == (OBS_DIM,)
+    assert env.crash_penalty == CRASH_PENALTY and env.observer.estimator is None
+
+
+def test_v1_registered_and_check_env(env_v1):
+    assert "AlphaSelect-v1" in gymnasium.registry
+    check_env(env_v1, skip_render_check=True)
+    assert env_v1.observation_space.shape == (OBS_DIM + 3,) and env_v1.crash_penalty == CRASH_PENALTY_V1
+    assert env_v1.observer.estimator.game is env_v1.ego.game  # the estimator shares the ego's game
+
+
+def test_v1_extends_v0_with_the_estimate(env_v1):
+    v0 = AlphaSelectEnv(steps=6)
+    obs0, info0 = v0.reset(seed=7)
+    obs1, info1 = env_v1.reset(seed=7)
+    assert info0 == info1  # the same opponent and start
+    np.testing.assert_array_equal(obs1[:OBS_DIM], obs0)
+    est = env_v1.observer.estimator
+    low, high = est.interval(0.9)
+    assert obs1[16] == pytest.approx(0.0, abs=1e-6)  # the prior: alpha_hat = 1
+    assert obs1[17] == pytest.approx(np.log(high / low) / LOG_ALPHA_SCALE) == pytest.approx(1.80, abs=0.01)
+    assert obs1[18] == 0.0
+    done, steps = False, 0
+    while not done:
+        action = np.array([0.5 - steps], np.float32)
+        (obs0, r0, done, _, info0), (obs1, r1, done1, _, info1) = v0.step(action), env_v1.step(action)
+        steps += 1
+        np.testing.assert_allclose(obs1[:OBS_DIM], obs0, atol=1e-6)  # reading the opponent changes no race
+        assert done1 == done and info0 == info1
+        assert r0 - r1 == pytest.approx((CRASH_PENALTY_V1 - CRASH_PENALTY) if info0["crash"] or info0["offtrack"] else 0.0)
+        np.testing.assert_allclose(obs1[16:], [np.log(est.alpha) / LOG_ALPHA_SCALE,
+                                               np.log(np.divide(*est.interval(0.9)[::-1])) / LOG_ALPHA_SCALE,
+                                               float(est.informative)], rtol=1e-5)
+    assert len(est.information) == env_v1.race.steps  # updated after reset and after every race step
+    v0.close()
 
 
 def test_reset_is_seeded(env):
@@ -151,9 +206,10 @@ def test_bad_action_and_bad_arguments(env):
     with pytest.raises(ValueError):
         env.reset(options={"opponent": "blind"})
     for kwargs in ({"k": 0}, {"steps": 2.5}, {"population": "robots"}, {"render_mode": "human"},
-                   {"crash_penalty": -1.0}, {"crash_penalty": float("nan")}):
+                   {"crash_penalty": -1.0}, {"crash_penalty": float("nan")}, {"version": "v2"}):
         with pytest.raises(ValueError):
             AlphaSelectEnv(**kwargs)
+    assert crash_penalty_of("v1") == CRASH_PENALTY_V1 and crash_penalty_of("v1", 2) == 2.0
 
 
 def test_k_steps_per_decision():

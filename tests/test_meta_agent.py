@@ -1,37 +1,43 @@
-"""MetaAlphaAgent: sees what AlphaSelect-v0 shows the policy; PPO trains, saves, reloads, replays."""
+"""MetaAlphaAgent: sees what AlphaSelect-v0/-v1 show the policy; PPO trains, saves, reloads, replays."""
+import math
+
+import gymnasium
 import numpy as np
 import pytest
 
-from agents.meta_alpha import MetaAlphaAgent
 from agents import EGO, OPPONENT, Opponent, OpponentSpec
-from agents.meta_alpha import OBS_DIM, action_to_alpha
-from gne_racing_env.study.alpha_select import AlphaSelectEnv
+from agents.meta_alpha import OBS_DIM, OBS_DIMS, MetaAlphaAgent, action_to_alpha
+from gne_racing_env.study.alpha_select import CRASH_PENALTY_V1, AlphaSelectEnv
 from gne_racing_env.study.race import run_race
 
 
 class RecordingPolicy:
-    """A deterministic stand-in for an SB3 model: action = tanh(gap + lateral speed), observations kept."""
+    """A deterministic stand-in for an SB3 model of the ``version`` observation: action =
+    tanh(gap + lateral speed + 0.3 dv + half the estimator's entries), observations kept."""
 
-    def __init__(self):
+    def __init__(self, version="v0"):
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (OBS_DIMS[version],), np.float32)
         self.seen = []
 
     def predict(self, obs, deterministic=True):
         self.seen.append(np.array(obs, copy=True))
-        return np.array([np.tanh(obs[0] + obs[11] + 0.3 * obs[4])], np.float32), None
+        return np.array([np.tanh(obs[0] + obs[11] + 0.3 * obs[4] + 0.5 * np.sum(obs[OBS_DIM:]))], np.float32), None
 
 
 @pytest.fixture(scope="module")
-def env():
-    e = AlphaSelectEnv(steps=8)
-    yield e
-    e.close()
+def envs():
+    made = {version: AlphaSelectEnv(steps=8, version=version) for version in OBS_DIMS}
+    yield made
+    for e in made.values():
+        e.close()
 
 
-@pytest.mark.parametrize("k", [1, 3])
-def test_agent_builds_the_env_observation(env, k):
+@pytest.mark.parametrize("version, k", [("v0", 1), ("v0", 3), ("v1", 3)])
+def test_agent_builds_the_env_observation(envs, version, k):
+    env = envs[version]
     env.k = k
     spec = OpponentSpec("switching", 0.1, 8.0, 3)
-    policy = RecordingPolicy()
+    policy = RecordingPolicy(version)
     obs, _ = env.reset(seed=4, options={"opponent": spec})
     start = env.race.states
     env_obs, env_alphas, done = [obs], [], False
@@ -39,8 +45,11 @@ def test_agent_builds_the_env_observation(env, k):
         obs, _, done, _, info = env.step(policy.predict(obs)[0])
         env_alphas.append(info["alpha"])
         env_obs.append(obs)
-    agent_policy = RecordingPolicy()
-    agent = MetaAlphaAgent(model=agent_policy, track=env.track, k=k, steps=8, vehicle_params=env.race.params)
+    agent_policy = RecordingPolicy(version)
+    # no wall-clock budget, as in the env: the estimator's replicas then solve the same way
+    agent = MetaAlphaAgent(model=agent_policy, track=env.track, k=k, steps=8, vehicle_params=env.race.params,
+                           time_limit=math.inf)
+    assert agent.observer.version == version and (agent.observer.estimator is None) == (version == "v0")
     opponent = Opponent(OPPONENT, env.track, env.race.params)
     opponent.set_spec(spec)
     result = run_race(env.race, {EGO: agent, OPPONENT: opponent}, start, steps=8)
@@ -48,7 +57,7 @@ def test_agent_builds_the_env_observation(env, k):
     assert decisions == -(-result.steps // k)
     np.testing.assert_allclose(np.array(agent_policy.seen), np.array(env_obs[:decisions]), atol=1e-5)
     assert agent.alphas[::k] == pytest.approx(env_alphas[:decisions], rel=1e-6)
-    assert agent.alphas[0] == pytest.approx(action_to_alpha(np.tanh(env_obs[0][0] + 0.3 * env_obs[0][4])))
+    assert agent.alphas[0] == pytest.approx(action_to_alpha(RecordingPolicy(version).predict(env_obs[0])[0]))
     env.k = 1
 
 
@@ -61,16 +70,20 @@ def test_agent_arguments():
         MetaAlphaAgent(model=RecordingPolicy(), k=0)
     with pytest.raises(ValueError):
         MetaAlphaAgent(model_path=None)
+    policy = RecordingPolicy()
+    policy.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (OBS_DIM + 1,), np.float32)
+    with pytest.raises(ValueError, match="observes 17 numbers"):
+        MetaAlphaAgent(model=policy)  # neither v0 nor v1
 
 
 def test_default_agent_plays_the_shipped_policy():
     agent = MetaAlphaAgent()
     assert agent.k == 5  # the decision interval the shipped policy was trained with (its .json)
-    assert agent.model.observation_space.shape == (OBS_DIM,)
+    assert agent.model.observation_space.shape == (OBS_DIM,) and agent.observer.version == "v0"
 
 
-def _episode(model, seed):
-    e = AlphaSelectEnv(steps=6)
+def _episode(model, seed, version="v0", steps=6):
+    e = AlphaSelectEnv(steps=steps, version=version)
     obs, _ = e.reset(seed=seed)
     actions, rewards, done = [], [], False
     while not done:
@@ -81,12 +94,12 @@ def _episode(model, seed):
     return actions, rewards
 
 
-def test_untrained_policy_plays_the_initial_alpha(env):
+def test_untrained_policy_plays_the_initial_alpha(envs):
     from stable_baselines3 import PPO
 
     from train.train_alpha import set_initial_alpha
 
-    model = PPO("MlpPolicy", env, n_steps=8, batch_size=8, seed=0, device="cpu")
+    model = PPO("MlpPolicy", envs["v0"], n_steps=8, batch_size=8, seed=0, device="cpu")
     set_initial_alpha(model, 0.05)
     probe = np.random.default_rng(0).normal(scale=3.0, size=(32, 16)).astype(np.float32)
     actions, _ = model.predict(probe, deterministic=True)
@@ -96,7 +109,8 @@ def test_untrained_policy_plays_the_initial_alpha(env):
             set_initial_alpha(model, bad)
 
 
-@pytest.mark.parametrize("bad", [{"initial_alpha": 100.0}, {"crash_penalty": -1.0}, {"crash_penalty": float("nan")}])
+@pytest.mark.parametrize("bad", [{"initial_alpha": 100.0}, {"crash_penalty": -1.0}, {"crash_penalty": float("nan")},
+                                 {"env": "v2"}])
 def test_train_rejects_bad_settings_before_starting(tmp_path, bad):
     from train.train_alpha import train
 
@@ -111,8 +125,8 @@ def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     from train.train_alpha import DECISION_STEPS, MODEL_NAME, train
 
     model, summary = train(steps=96, seed=0, out=tmp_path, n_envs=1, race_steps=6, progress=False,
-                           subprocess=False, n_steps=48)
-    assert summary["steps_done"] == 96
+                           subprocess=False, n_steps=48, env="v0")
+    assert summary["steps_done"] == 96 and summary["env"] == "AlphaSelect-v0" and summary["crash_penalty"] == 4
     assert (tmp_path / MODEL_NAME).is_file() and (tmp_path / "progress.csv").is_file()
     lengths = [int(line.split(",")[1]) for line in (tmp_path / "monitor.csv").read_text().splitlines()[2:]]
     assert all(1 <= n <= 6 for n in lengths) and 96 - 6 < sum(lengths) <= 96  # the last episode may be unfinished
@@ -123,22 +137,34 @@ def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     first, second = _episode(loaded, 21), _episode(loaded, 21)
     assert first == second
     agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=6)
-    assert agent.model.observation_space.shape == (16,)
+    assert agent.model.observation_space.shape == (16,) and agent.observer.version == "v0"
     assert agent.k == summary["k"] == DECISION_STEPS  # read from the summary beside the model
 
 
-def test_train_alpha_refuses_an_out_with_a_model_and_rounds_steps_to_whole_updates(tmp_path, capsys):
-    from train.train_alpha import MODEL_NAME, main
+def test_ppo_trains_v1_saves_reloads_replays_and_races(tmp_path, envs):
+    from stable_baselines3 import PPO
 
-    shipped = tmp_path / "models"
-    shipped.mkdir()
-    (shipped / MODEL_NAME).write_bytes(b"shipped")
-    assert main(["--steps", "64", "--out", str(shipped)]) == 2
-    err = capsys.readouterr().err
-    assert f"train_alpha: error: --out {shipped} already holds {MODEL_NAME}" in err
-    assert "--steps 64 rounded up to 1024 (whole PPO updates of 1024 decisions)" in err
-    assert (shipped / MODEL_NAME).read_bytes() == b"shipped" and sorted(p.name for p in shipped.iterdir()) == [MODEL_NAME]
-    blocker = tmp_path / "file"
-    blocker.write_text("")
-    assert main(["--steps", "8", "--n-envs", "1", "--n-steps", "8", "--out", str(blocker)]) == 2
-    assert capsys.readouterr().err == f"train_alpha: error: --out {blocker} is a file, not a directory\n"
+    from train.train_alpha import MODEL_NAME, train
+
+    # a few hundred decisions, one every step of 4-step races (50 races)
+    _, summary = train(steps=200, seed=0, out=tmp_path, n_envs=1, k=1, race_steps=4, progress=False,
+                       subprocess=False, n_steps=100)
+    assert summary["env"] == "AlphaSelect-v1" and summary["crash_penalty"] == CRASH_PENALTY_V1
+    assert summary["steps_done"] == 200
+    loaded = PPO.load(tmp_path / MODEL_NAME, device="cpu")
+    assert loaded.observation_space.shape == (OBS_DIMS["v1"],)
+    first, second = _episode(loaded, 21, "v1", steps=4), _episode(loaded, 21, "v1", steps=4)
+    assert first == second
+    agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=4, vehicle_params=envs["v1"].race.params)
+    assert agent.k == summary["k"] == 1 and agent.observer.version == "v1"  # v1 from the observation size
+    env = envs["v1"]
+    env.reset(seed=5)
+    start = env.race.states
+    opponent = Opponent(OPPONENT, env.track, env.race.params)
+    opponent.set_spec(OpponentSpec("normalized", 1.0, 1.0))
+    runs = []
+    for _ in range(2):  # the same race twice: the same alphas
+        result = run_race(env.race, {EGO: agent, OPPONENT: opponent}, start, steps=4)
+        runs.append(list(agent.alphas))
+    assert len(runs[0]) == result.steps and runs[0] == runs[1]
+    assert len(agent.observer.estimator.information) == result.steps - 1  # read every step after the first

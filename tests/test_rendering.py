@@ -1,6 +1,7 @@
 """Rendering: pixel colours where cars, track and plans are, plans used once, GIF round trip, bad input."""
 import importlib.util
 
+import gymnasium
 import matplotlib
 import numpy as np
 import pytest
@@ -171,7 +172,9 @@ def test_recorded_race_labels_cars_and_ends_with_the_outcome():
     assert describe("car_1", GNEMPCAgent("car_1", alpha=0.2, game=agents["car_0"].game)) == "car_1: GNE-MPC, alpha 0.2"
     from agents import MetaAlphaAgent
 
-    class Policy:  # always the action of alpha = 50
+    class Policy:  # always the action of alpha = 50, on the v0 observation
+        observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (16,), np.float32)
+
         def predict(self, obs, deterministic=True):
             return np.array([1.0], np.float32), None
 

@@ -45,16 +45,20 @@ def whole_updates(steps: int, per_update: int) -> int:
 
 
 def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None, prefix: str):
-    """A tqdm bar over ``total`` env steps that stops training past ``minutes`` of wall time,
-    and checkpoints ``out/checkpoints/<prefix>_<steps>_steps.zip`` every ~10,000 steps."""
+    """A tqdm bar over ``total`` env steps (showing the episodes finished so far) that stops
+    training past ``minutes`` of wall time, and checkpoints
+    ``out/checkpoints/<prefix>_<steps>_steps.zip`` every ~10,000 steps."""
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
     class Progress(BaseCallback):
         def _on_training_start(self):
             self.bar = tqdm(total=total, desc="PPO", unit="step", mininterval=5)
             self.start = time.monotonic()
+            self.episodes = 0
 
         def _on_step(self):
+            self.episodes += int(sum(self.locals["dones"]))
+            self.bar.set_postfix(episodes=self.episodes, refresh=False)
             self.bar.update(self.training_env.num_envs)
             return minutes is None or time.monotonic() - self.start < 60 * minutes
 

@@ -1,7 +1,12 @@
-"""Train the alpha meta-policy: PPO (stable-baselines3) on ``AlphaSelect-v0``.
+"""Train the alpha meta-policy: PPO (stable-baselines3) on ``AlphaSelect-v1`` (or ``-v0``).
 
-Runs ``--n-envs`` copies of the env in subprocesses (one per core), logs SB3's progress
-table to ``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar,
+``--env v1`` (the default) trains on ``AlphaSelect-v1`` (the observation includes the opponent
+estimator's reading, crash penalty 10), ``--env v0`` on ``AlphaSelect-v0`` (the shipped
+policy's task); ``MetaAlphaAgent`` tells the two apart by the saved policy's observation size.
+Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv``; one per
+core: a race is CPU-bound, so more workers than cores only share them; ``--n-envs 1`` runs in
+the main process), logs SB3's progress table to ``OUT/progress.csv`` and every episode to
+``OUT/monitor.csv``, shows a tqdm bar (decisions, with the races finished so far),
 saves checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
 ``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
 rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` defaults to a new
@@ -9,7 +14,7 @@ rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` default
 
 Example (how the shipped model was made, see ``train/models/README.md``)::
 
-    python -m train.train_alpha --steps 200000 --minutes 90 --seed 0
+    python -m train.train_alpha --env v0 --steps 200000 --minutes 90 --seed 0
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ import gymnasium
 
 from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, RACE_STEPS, alpha_to_action
 from agents.opponents import parse_population
-from gne_racing_env.study.alpha_select import CRASH_PENALTY, check_crash_penalty
+from gne_racing_env.study.alpha_select import DEFAULT_CRASH_PENALTY, crash_penalty_of
 from train.common import build_callbacks, check_out, default_out, learn_and_save, whole_updates
 
 MODEL_NAME = "alpha_ppo.zip"
@@ -40,16 +45,17 @@ DECISION_STEPS = 5
 INITIAL_ALPHA = 0.05
 
 
-def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float = CRASH_PENALTY):
-    """A thunk building one ``AlphaSelect-v0`` (imports inside, for the subprocesses)."""
+def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float, env: str = "v1"):
+    """A thunk building one ``AlphaSelect-<env>`` (imports inside, for the subprocesses)."""
 
     def thunk():
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0)
+        import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0 and -v1)
 
-        env = gymnasium.make("AlphaSelect-v0", population=population, k=k, steps=steps, crash_penalty=crash_penalty)
-        env.reset(seed=seed + rank)
-        return env
+        made = gymnasium.make(f"AlphaSelect-{env}", population=population, k=k, steps=steps,
+                              crash_penalty=crash_penalty)
+        made.reset(seed=seed + rank)
+        return made
 
     return thunk
 
@@ -103,12 +109,15 @@ def set_initial_alpha(model, alpha: float) -> None:
 
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
-          n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float = CRASH_PENALTY):
-    """Train and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
+          n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float | None = None,
+          env: str = "v1"):
+    """Train on ``AlphaSelect-<env>`` and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
 
     ``steps`` is rounded up to whole PPO updates (``n_steps x n_envs``); ``out`` is checked
-    first (:func:`train.common.check_out`: a model there is never overwritten). ``initial_alpha``: the untrained policy's alpha (:func:`set_initial_alpha`);
-    ``crash_penalty``: the env's crash penalty (``AlphaSelect-v0``'s reward)."""
+    first (:func:`train.common.check_out`: a model there is never overwritten).
+    ``initial_alpha``: the untrained policy's alpha (:func:`set_initial_alpha`);
+    ``crash_penalty``: the env's crash penalty (``None``: the version's default,
+    :data:`~gne_racing_env.study.alpha_select.DEFAULT_CRASH_PENALTY`)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -119,19 +128,19 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
         raise ValueError(f"steps and n_envs must be >= 1, got {steps}, {n_envs}")
     parse_population(population)  # fail early on a bad name
     check_initial_alpha(initial_alpha)  # and on a bad alpha or penalty, before any subprocess starts
-    check_crash_penalty(crash_penalty)
+    crash_penalty = crash_penalty_of(env, crash_penalty)
     hyper = ppo_kwargs(n_envs, n_steps)
     total = whole_updates(steps, hyper["n_steps"] * n_envs)
     out = check_out(out, MODEL_NAME)
     torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
-    thunks = [make_env(i, seed, population, k, race_steps, crash_penalty) for i in range(n_envs)]
+    thunks = [make_env(i, seed, population, k, race_steps, crash_penalty, env) for i in range(n_envs)]
     venv = SubprocVecEnv(thunks) if subprocess and n_envs > 1 else DummyVecEnv(thunks)
     venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
     set_initial_alpha(model, initial_alpha)
     model.set_logger(configure(str(out), ["csv"]))
     callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
-    summary = {"steps_requested": steps, "steps_planned": total, "seed": seed,
+    summary = {"env": f"AlphaSelect-{env}", "steps_requested": steps, "steps_planned": total, "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
                "initial_alpha": initial_alpha, "crash_penalty": crash_penalty}
     return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary, hyper)
@@ -140,20 +149,23 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--env", choices=sorted(DEFAULT_CRASH_PENALTY), default="v1",
+                        help="AlphaSelect-v1 (observation with the opponent estimate) or -v0")
     parser.add_argument("--steps", type=int, default=100_000,
                         help="total env steps (decisions), rounded up to whole PPO updates")
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the envs (env i gets seed + i)")
     parser.add_argument("--population", default="mixed", help="opponent population: mixed, gne, fixed or a "
                                                               "comma-separated list of types")
-    parser.add_argument("--n-envs", type=int, default=2, help="parallel envs, one subprocess each")
+    parser.add_argument("--n-envs", type=int, default=2,
+                        help="parallel envs, one subprocess each (SubprocVecEnv; 1: in this process)")
     parser.add_argument("--k", type=int, default=DECISION_STEPS,
                         help="race steps per alpha decision (alpha held k x 0.1 s)")
     parser.add_argument("--race-steps", type=int, default=RACE_STEPS,
                         help="race steps of 0.1 s per episode")
     parser.add_argument("--initial-alpha", type=float, default=INITIAL_ALPHA,
                         help="alpha of the untrained policy (0.05: the best fixed alpha)")
-    parser.add_argument("--crash-penalty", type=float, default=CRASH_PENALTY,
-                        help="extra terminal penalty of a crash")
+    parser.add_argument("--crash-penalty", type=float, default=None,
+                        help="extra terminal penalty of a crash (None: the env's, v0 4, v1 10)")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (None: 1024 / n-envs, at least 32)")
     parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time in minutes (None: no limit)")
     parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/alpha-<time>)")
@@ -167,7 +179,7 @@ def main(argv=None) -> int:
                       f"(whole PPO updates of {per_update} decisions)", file=sys.stderr)
         _, summary = train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
                            args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
-                           crash_penalty=args.crash_penalty)
+                           crash_penalty=args.crash_penalty, env=args.env)
     except ValueError as exc:
         print(f"train_alpha: error: {exc}", file=sys.stderr)
         return 2

@@ -1,4 +1,5 @@
-"""``AlphaSelect-v0``: choose the ego's aggressiveness ``alpha`` online against an unknown opponent.
+"""``AlphaSelect-v0`` and ``AlphaSelect-v1``: choose the ego's aggressiveness ``alpha`` online
+against an unknown opponent.
 
 A single-agent Gymnasium env over the two-car racing env. The ego (``car_0``) is a
 GNE-MPC agent (:class:`agents.GNEMPCAgent`) whose ``alpha`` (own factor over the
@@ -7,23 +8,71 @@ opponent's; ``< 1`` aggressive, ``> 1`` yielding) is the action, re-chosen every
 population (:mod:`agents.opponents`: fixed-alpha GNE-MPC agents over a log
 range, agents that switch aggressiveness mid-race, the opponent-blind MPC), the start from
 the paper's Monte Carlo sampler (:func:`sample_paper_mc`, top speeds :data:`PAPER_MC_V_MAX`),
-both from the env's seeded generator.
+both from the env's seeded generator. The two versions (``version=``) differ in the
+observation and in the default crash penalty; ``v1`` also reads the opponent with an
+:class:`agents.AlphaEstimator` (which costs time, see ``train/models/README.md``).
 
 **Action**: one float in ``[-1, 1]``, mapped log-uniformly to ``alpha`` in
 ``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`agents.meta_alpha.action_to_alpha`; ``0`` is
 ``alpha = 1``). Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
 
-**Observation**: :data:`agents.meta_alpha.OBS_DIM` float32 entries built by
-:class:`agents.meta_alpha.AlphaObserver` from the cars' states only (the layout is
-documented there; :class:`agents.MetaAlphaAgent` builds the same one in races).
+**Observation** (float32; 16 entries in ``v0``, 19 in ``v1``), built by
+:class:`agents.meta_alpha.AlphaObserver` (made by :func:`agents.meta_alpha.make_observer`,
+as :class:`agents.MetaAlphaAgent` makes its own, so a policy sees the same thing in races)::
+
+    idx   name        meaning                                               units, scaling
+    [0]   gap         s_ego - s_opp, the shortest signed distance along     m
+                      the track (> 0: the ego is ahead)
+    [1]   e_y_ego     ego lateral offset (left positive)                    over the half width H
+    [2]   e_y_opp     opponent lateral offset                               over H
+    [3]   v_ego       ego speed                                             m/s
+    [4]   dv          v_opp - v_ego                                         m/s
+    [5]   e_psi_ego   ego heading error                                     rad
+    [6]   e_psi_opp   opponent heading error                                rad
+    [7:10] kappa      track curvature at s_ego + 0.5, 1, 2 m                1/m
+    [10]  acc_opp     the opponent's acceleration over the last step        m/s^2
+    [11]  yield_opp   the opponent's lateral speed away from the ego over   m/s
+                      the last step (> 0: it moves out of the ego's way)
+    [12]  acc_ema     exponential average of acc_opp (weight                m/s^2
+                      EMA_WEIGHT = 0.5 on the newest)
+    [13]  yield_ema   exponential average of yield_opp                      m/s
+    [14]  action      the ego's current alpha as an action value            log alpha / log 50,
+                      (alpha_to_action)                                     in [-1, 1], 0 = alpha 1
+    [15]  time_left   race steps left over the race length                  1 at the start, 0 at the end
+    -- v1 only: the AlphaEstimator's reading of the opponent, updated after reset and after every race step
+    [16]  alpha_hat   log of the estimate of the opponent's alpha (its      log alpha / log 50,
+                      factor over the ego's; the consistent answer is the   in [-1, 1]; 0 at the prior
+                      ego action -obs[16])
+    [17]  width       log(high / low) of its 90% credible interval          over log 50: 1.80 at the
+                                                                            prior, 0 when certain
+    [18]  informative 1 once a step has told the estimator something        0 or 1
+                      (INFORMATIVE_NATS; latches for the race), else 0
+
+The behaviour entries [10:14] are 0 before the first step.
 
 **Reward** per decision (m and unitless bonuses): the change of the gap ``s_ego - s_opp``
-over the decision's race steps; at the end of the race ``+WIN_REWARD`` for a win (ego
+over the decision's race steps; at the end of the race ``+WIN_REWARD`` (1) for a win (ego
 ahead, no contact, on the track) and ``-WIN_REWARD`` otherwise; ``-crash_penalty`` more when
-the ego touches the opponent or leaves the track (the episode then ends at once). The default
-:data:`CRASH_PENALTY` = 4 makes a crash cost five wins' worth of terminal reward, so that
-trading safety for wins pays only at a small crash rate (the goal of the study: win more
-than every fixed alpha at a crash rate no higher than the normalized agent's).
+the ego touches the opponent or leaves the track (the episode then ends at once). A race's
+return is therefore ``final gap - initial gap +- 1`` (``- crash_penalty`` after a crash).
+
+The default crash penalty is the version's (:data:`DEFAULT_CRASH_PENALTY`):
+
+- ``v0``: :data:`CRASH_PENALTY` = 4 (the shipped policy's task).
+- ``v1``: :data:`CRASH_PENALTY_V1` = 10, so that no measured strategy that crashes more than the
+  normalized agent (alpha = 1) scores more. The goal is to win more than every fixed alpha at
+  a crash rate no higher than the normalized agent's, so a crash has to cost more than the
+  return it can buy. Measured on the 300 held-out races of ``train/models/evaluation`` (every
+  strategy from the same starts), each strategy that crashed more than alpha = 1 gained
+  return without the penalty (gap gain +- 1) at a rate per extra crash of 2.3 (the shipped
+  meta-policy), 6.1 (alpha = 0.05: +0.20 per race for +3.3 points of crashes) and 7.9 (the
+  best fixed alpha per opponent type, in hindsight). With 4 each of the latter two scored above
+  alpha = 1; with 10 all three score below it (for alpha = 0.05: 0.20 - 10 x 0.033 = -0.13
+  per race). In one race a crash then costs ten times the win bonus. The exchange rates are
+  estimates (the one of alpha = 0.05 has a 95% upper bound of ~11), so "cannot come out
+  ahead" holds for the measured trades, not for every conceivable one. The price: at a 5%
+  crash rate the penalty adds 10^2 x 0.05 x 0.95 = 4.8 to a race's return variance (0.8
+  with 4; the return's variance without it is ~2).
 
 **Episode**: ``steps`` race steps (default :data:`RACE_STEPS` = 60, 6 s: from the paper's
 starts the 2 s race of the paper cannot be won by any alpha -- see the README's Monte Carlo
@@ -47,7 +96,7 @@ import numpy as np
 from gymnasium.spaces import Box
 
 from agents import EGO, OPPONENT, GNEMPCAgent
-from agents.meta_alpha import OBS_DIM, RACE_STEPS, AlphaObserver, action_to_alpha
+from agents.meta_alpha import RACE_STEPS, action_to_alpha, make_observer
 from agents.opponents import Opponent, OpponentSpec, parse_population, sample_opponent
 
 from ..checks import positive_int
@@ -56,7 +105,9 @@ from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import Track, make_track
 
 WIN_REWARD = 1.0
-CRASH_PENALTY = 4.0
+#: ``AlphaSelect-v0``'s crash penalty; ``v1``'s (module docstring: why 10).
+CRASH_PENALTY, CRASH_PENALTY_V1 = 4.0, 10.0
+DEFAULT_CRASH_PENALTY = {"v0": CRASH_PENALTY, "v1": CRASH_PENALTY_V1}
 
 
 def check_crash_penalty(value) -> float:
@@ -64,6 +115,14 @@ def check_crash_penalty(value) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (np.isfinite(value) and value >= 0):
         raise ValueError(f"crash_penalty must be a finite number >= 0, got {value!r}")
     return float(value)
+
+
+def crash_penalty_of(version: str, value=None) -> float:
+    """The crash penalty of ``AlphaSelect-<version>``: ``value`` checked (:func:`check_crash_penalty`),
+    or the version's :data:`DEFAULT_CRASH_PENALTY` when ``None``; ``ValueError`` for an unknown version."""
+    if version not in DEFAULT_CRASH_PENALTY:
+        raise ValueError(f"version must be one of {', '.join(DEFAULT_CRASH_PENALTY)}, got {version!r}")
+    return check_crash_penalty(DEFAULT_CRASH_PENALTY[version] if value is None else value)
 
 
 class AlphaSelectEnv(gymnasium.Env):
@@ -75,14 +134,20 @@ class AlphaSelectEnv(gymnasium.Env):
         population: opponent types, a name of :data:`agents.opponents.POPULATIONS`
             or a comma-separated list (default ``"mixed"``, all types).
         v_max: top speeds (m/s) of ego and opponent. render_mode: ``None`` or ``"rgb_array"``.
-        crash_penalty: the extra terminal penalty of an ego crash or off-track (>= 0).
+        crash_penalty: the extra terminal penalty of an ego crash or off-track (>= 0; ``None``:
+            the version's :data:`DEFAULT_CRASH_PENALTY`).
+        version: ``"v0"`` (``AlphaSelect-v0``) or ``"v1"`` (``AlphaSelect-v1``: the estimator's
+            entries in the observation).
+
+    Attributes: ``observer`` (its ``estimator``: the ``v1`` :class:`agents.AlphaEstimator`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, track: Track | str = "L", k: int = 1, steps: int = RACE_STEPS, population="mixed",
-                 v_max=PAPER_MC_V_MAX, render_mode: str | None = None, crash_penalty: float = CRASH_PENALTY):
-        self.crash_penalty = check_crash_penalty(crash_penalty)
+                 v_max=PAPER_MC_V_MAX, render_mode: str | None = None, crash_penalty: float | None = None,
+                 version: str = "v0"):
+        self.crash_penalty, self.version = crash_penalty_of(version, crash_penalty), version
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.k, self.steps = positive_int("k", k), positive_int("steps", steps)
@@ -94,9 +159,10 @@ class AlphaSelectEnv(gymnasium.Env):
         # no wall-clock budget: an episode does not depend on the machine's load
         self.ego = GNEMPCAgent(EGO, track=self.track, vehicle_params=self.race.params, time_limit=math.inf)
         self.opponent = Opponent(OPPONENT, self.track, self.race.params, game=self.ego.game, time_limit=math.inf)
-        self.observer = AlphaObserver(self.track, self.race.dt)
+        # the estimator shares the ego's game and, like the agents, has no wall-clock budget
+        self.observer = make_observer(version, self.ego.game, EGO, OPPONENT, time_limit=math.inf)
         self.action_space = Box(-1.0, 1.0, (1,), np.float32)
-        self.observation_space = Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        self.observation_space = Box(-np.inf, np.inf, (self.observer.dim,), np.float32)
         self._t, self._done = 0, True
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
