@@ -12,12 +12,21 @@ and re-sets its own alpha before it plans (rebuilding nothing):
   its factor is ``1 / alpha_hat``, both cars then solve for the same equilibrium and each
   predicts the other's plan (an aggressive opponent is yielded to, a yielding one pressed).
 
-This is a simple rule, not yet grounded in the alpha response map (not
-built yet); the rule's pieces are arguments so that the map can set them.
+- or, given ``best_response`` (pairs ``(opponent alpha, ego alpha)``, e.g. the best response
+  of an alpha response map, :func:`load_best_response`), that response at ``alpha_hat``:
+  piecewise linear in ``log alpha`` between the pairs, constant beyond the end ones, then
+  clipped to ``alpha_bounds``.
+
+The consistent answer agrees in direction with the best response of the 16-start pilot map on
+the paper's start (``docs/respond_paper_mc_pilot``: yield to aggressive opponents, press yielding
+ones) in six of its seven columns; a map of at least 200 starts per cell is what
+``best_response`` is meant for.
 """
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +50,8 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         default_alpha: alpha while nothing is known or the opponent is not a GNE agent.
         alpha_bounds: ``(low, high)`` clip of the consistent answer ``1 / alpha_hat``.
         other_threshold: ``p_other`` above which the opponent counts as not a GNE agent.
+        best_response: ``[(opponent_alpha, ego_alpha), ...]`` to answer with instead of
+            ``1 / alpha_hat`` (module docstring); ``None``: the consistent answer.
         estimator_options: keyword arguments of :class:`AlphaEstimator` (grid, noise, ...).
 
     Attributes:
@@ -53,6 +64,7 @@ class AdaptiveGNEAgent(GNEMPCAgent):
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
                  config: GameConfig = CLOSED_LOOP_GAME, game: RacingGame | None = None, default_alpha: float = 1.0,
                  alpha_bounds: tuple[float, float] = (0.05, 20.0), other_threshold: float = 0.5,
+                 best_response: Sequence[tuple[float, float]] | None = None,
                  tol: float = 1e-6, time_limit: float = 0.5, estimator_options: dict | None = None):
         super().__init__(agent_id, track=track, alpha=default_alpha, vehicle_params=vehicle_params, config=config,
                          tol=tol, time_limit=time_limit, game=game)
@@ -62,6 +74,7 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         if not 0.0 < other_threshold <= 1.0:
             raise ValueError(f"other_threshold must be in (0, 1], got {other_threshold!r}")
         self.default_alpha = positive_float("default_alpha", default_alpha)
+        self.best_response = None if best_response is None else _log_table(best_response)
         self.alpha_bounds, self.other_threshold = (low, high), float(other_threshold)
         self.estimator = AlphaEstimator(agent_id, opponent, game=self.game, **(estimator_options or {}))
         self.history: list[dict] = []
@@ -79,7 +92,10 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         est = self.estimator
         if not est.informative or est.p_other > self.other_threshold:
             return self.default_alpha
-        return float(np.clip(1.0 / est.alpha, *self.alpha_bounds))
+        if self.best_response is None:
+            return float(np.clip(1.0 / est.alpha, *self.alpha_bounds))
+        opponent, ego = self.best_response
+        return float(np.clip(np.exp(np.interp(np.log(est.alpha), opponent, ego)), *self.alpha_bounds))
 
     def act(self, states) -> np.ndarray:
         """Update the estimate with ``states``, re-set alpha, then act as :class:`GNEMPCAgent`."""
@@ -90,3 +106,29 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         self.history.append({"alpha_hat": est.alpha, "low": low, "high": high, "p_other": est.p_other,
                              "informative": est.informative, "alpha": self.alpha})
         return super().act(states)
+
+
+def _log_table(pairs: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """``(log opponent alphas, log ego alphas)`` of ``pairs``, sorted; ``ValueError`` on bad pairs."""
+    try:
+        table = np.array(pairs, dtype=float)
+    except (TypeError, ValueError):
+        table = np.empty((0, 0))
+    if table.ndim != 2 or table.shape[1:] != (2,) or len(table) == 0:
+        raise ValueError(f"best_response must be (opponent_alpha, ego_alpha) pairs, got {pairs!r}")
+    if not (np.isfinite(table).all() and (table > 0).all()):
+        raise ValueError(f"best_response alphas must be positive and finite, got {pairs!r}")
+    table = table[np.argsort(table[:, 0])]
+    if len(np.unique(table[:, 0])) != len(table):
+        raise ValueError(f"best_response has an opponent alpha twice: {pairs!r}")
+    return np.log(table[:, 0]), np.log(table[:, 1])
+
+
+def load_best_response(path: str | Path) -> list[tuple[float, float]]:
+    """The best response ``[(opponent_alpha, ego_alpha), ...]`` of a response map's
+    ``results.json`` (``gne-race respond``), for :class:`AdaptiveGNEAgent`'s ``best_response``."""
+    try:
+        rows = json.loads(Path(path).read_text())["best_response"]
+        return [(float(r["opponent_alpha"]), float(r["ego_alpha"])) for r in rows]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"no response map's best response in {path}: {exc}") from None

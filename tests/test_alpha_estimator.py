@@ -140,3 +140,35 @@ def test_the_adaptive_agent_is_an_agent_kind_of_the_races():
     result = run_race(env, {"car_0": agent, "car_1": opponent}, FAR, steps=3)
     assert result.steps == 3 and result.failures["car_0"] == 0 and len(agent.history) == 3
     assert all(h["alpha"] == 1.0 and not h["informative"] for h in agent.history)   # apart: nothing learned
+
+
+def _believe(agent, k):
+    """Make the agent's estimator certain of grid cell ``k`` (informative, a GNE opponent)."""
+    est = agent.estimator
+    est.posterior = np.eye(len(est.grid))[k]
+    est.informative, est.p_other = True, 0.0
+    return est.alpha
+
+
+def test_the_adaptive_agent_answers_with_a_given_best_response(game):
+    from pathlib import Path
+    from agents.adaptive import load_best_response
+    step = [(0.1, 20.0), (10.0, 0.05)]   # yield below 0.1, press above 10, log-linear between
+    agent = AdaptiveGNEAgent("car_0", "car_1", game=game, best_response=step, alpha_bounds=(0.02, 50.0),
+                             estimator_options={"grid_size": 5})
+    for k, expected in ((0, 20.0), (4, 0.05)):
+        _believe(agent, k)
+        assert agent.choose_alpha() == pytest.approx(expected)
+    alpha_hat = _believe(agent, 2)                     # the middle cell: alpha_hat = 1
+    t = (np.log(alpha_hat) - np.log(0.1)) / (np.log(10.0) - np.log(0.1))
+    assert agent.choose_alpha() == pytest.approx(np.exp((1 - t) * np.log(20.0) + t * np.log(0.05)))
+    agent.estimator.informative = False               # nothing known: the default alpha
+    assert agent.choose_alpha() == 1.0
+    pilot = Path(__file__).resolve().parents[1] / "docs" / "respond_paper_mc_pilot" / "results.json"
+    table = load_best_response(pilot)
+    assert len(table) == 7 and table[3] == (1.0, 1.0) and table[0] == (0.02, 50.0)
+    for bad in ([], [(1.0, 0.0)], [(1.0, 2.0), (1.0, 3.0)], [(1.0,)], "fast"):
+        with pytest.raises(ValueError, match="best_response"):
+            AdaptiveGNEAgent("car_0", "car_1", game=game, best_response=bad, estimator_options={"grid_size": 5})
+    with pytest.raises(ValueError, match="no response map"):
+        load_best_response(pilot.parent / "missing.json")
