@@ -5,6 +5,8 @@ behind a slower GNE-MPC opponent (car_1), so the collision rows are active from 
 step. A 5-point grid over [0.02, 50] (0.02, 0.141, 1, 7.07, 50) keeps the tests fast; the
 opponent plays grid alphas, whose replicas reproduce its solves.
 """
+import math
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,8 @@ from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import make_track
 from agents.base import CLOSED_LOOP_GAME
 
+#: No wall-clock limits: what the solvers return must not depend on the machine's load.
+NO_LIMIT = math.inf
 GRID = np.exp(np.linspace(np.log(0.02), np.log(50.0), 5))
 #: Side by side on the first straight, the ego 0.45 m behind and faster: interacting at once.
 CLOSE = {"car_0": [2.2, 0.0, 0.2, -0.12], "car_1": [1.6, 0.0, 0.65, 0.08]}
@@ -29,9 +33,9 @@ def game():
 def run(game, start, alphas, steps):
     """Race ``steps`` steps, the opponent playing ``alphas[t]`` at step t; the estimator's trace."""
     env = parallel_env(track="L", n_cars=2)
-    ego = GNEMPCAgent("car_0", alpha=1.0, game=game)
-    opponent = GNEMPCAgent("car_1", alpha=alphas[0], game=game)
-    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5)
+    ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
+    opponent = GNEMPCAgent("car_1", alpha=alphas[0], game=game, time_limit=NO_LIMIT)
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT)
     env.reset(options={"initial_states": start})
     est.reset()
     est.update(env.states)
@@ -114,8 +118,9 @@ def test_bad_inputs_raise_value_errors(game):
 
 def test_the_adaptive_agent_answers_the_estimate_with_consistent_beliefs(game):
     env = parallel_env(track="L", n_cars=2)
-    agent = AdaptiveGNEAgent("car_0", "car_1", game=game, estimator_options={"grid_size": 5})
-    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game)
+    agent = AdaptiveGNEAgent("car_0", "car_1", game=game, time_limit=NO_LIMIT,
+                             estimator_options={"grid_size": 5, "time_limit": NO_LIMIT})
+    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
     env.reset(options={"initial_states": CLOSE})
     agent.reset()
     for _ in range(4):
@@ -137,6 +142,8 @@ def test_the_adaptive_agent_is_an_agent_kind_of_the_races():
     agent = make_agent("adaptive", "car_0", env.track, 0.05, env.params)
     assert isinstance(agent, AdaptiveGNEAgent) and agent.estimator.opponent == "car_1" and agent.alpha == 1.0
     opponent = make_agent("gne", "car_1", env.track, 1.0, env.params)
+    for planner in (agent, opponent, *agent.estimator.replicas):
+        planner.time_limit = NO_LIMIT
     result = run_race(env, {"car_0": agent, "car_1": opponent}, FAR, steps=3)
     assert result.steps == 3 and result.failures["car_0"] == 0 and len(agent.history) == 3
     assert all(h["alpha"] == 1.0 and not h["informative"] for h in agent.history)   # apart: nothing learned
