@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -42,6 +43,27 @@ def whole_updates(steps: int, per_update: int) -> int:
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     return per_update * math.ceil(steps / per_update)
+
+
+def say_rounding(script: str, steps: int, per_update: int, unit: str) -> None:
+    """Tell the user (stderr) when ``steps`` will run as more, in whole PPO updates of ``per_update`` ``unit``."""
+    rounded = whole_updates(steps, per_update)
+    if rounded != steps:
+        print(f"{script}: --steps {steps} rounded up to {rounded} (whole PPO updates of {per_update} {unit})",
+              file=sys.stderr)
+
+
+def run_training(script: str, train, out: Path, model_name: str) -> int:
+    """Run ``train()`` (returning ``(model, summary)``) as a command: a ``ValueError`` is one
+    line on stderr and exit status 2; else the summary (JSON) and the saved model's path."""
+    try:
+        _, summary = train()
+    except ValueError as exc:
+        print(f"{script}: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    print(f"saved {out / model_name}")
+    return 0
 
 
 def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None, prefix: str):

@@ -19,7 +19,6 @@ Example (how the shipped model was made, see ``train/models/README.md``)::
 from __future__ import annotations
 
 import argparse
-import json
 import numbers
 import os
 import sys
@@ -30,7 +29,8 @@ import gymnasium
 from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, RACE_STEPS, alpha_to_action
 from agents.opponents import parse_population
 from gne_racing_env.study.alpha_select import DEFAULT_CRASH_PENALTY, crash_penalty_of
-from train.common import build_callbacks, check_out, default_out, learn_and_save, whole_updates
+from train.common import (build_callbacks, check_out, default_out, learn_and_save, run_training, say_rounding,
+                          whole_updates)
 
 MODEL_NAME = "alpha_ppo.zip"
 #: Race steps per alpha decision when training. Every step (the env's default ``k = 1``) an
@@ -171,21 +171,16 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/alpha-<time>)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else default_out("alpha")
-    try:
+
+    def run():
         if args.steps >= 1 and args.n_envs >= 1:
             per_update = ppo_kwargs(args.n_envs, args.n_steps)["n_steps"] * args.n_envs
-            if whole_updates(args.steps, per_update) != args.steps:
-                print(f"train_alpha: --steps {args.steps} rounded up to {whole_updates(args.steps, per_update)} "
-                      f"(whole PPO updates of {per_update} decisions)", file=sys.stderr)
-        _, summary = train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
-                           args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
-                           crash_penalty=args.crash_penalty, env=args.env)
-    except ValueError as exc:
-        print(f"train_alpha: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(summary, indent=2))
-    print(f"saved {out / MODEL_NAME}")
-    return 0
+            say_rounding("train_alpha", args.steps, per_update, "decisions")
+        return train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
+                     args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
+                     crash_penalty=args.crash_penalty, env=args.env)
+
+    return run_training("train_alpha", run, out, MODEL_NAME)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ Writes ``OUT/driver_ppo.zip`` with ``OUT/driver_ppo.json`` (settings, steps, tim
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -34,7 +33,8 @@ from pettingzoo.utils import BaseParallelWrapper
 from agents.rl_driver import to_physical
 from gne_racing_env.envs.racing_env import parallel_env
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
-from train.common import build_callbacks, check_out, default_out, learn_and_save, whole_updates
+from train.common import (build_callbacks, check_out, default_out, learn_and_save, run_training, say_rounding,
+                          whole_updates)
 
 MODEL_NAME = "driver_ppo.zip"
 RACE_STEPS = 60
@@ -152,19 +152,13 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/driver-<time>)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else default_out("driver")
-    per_update = args.n_steps * 2 * args.copies
-    try:
-        if whole_updates(args.steps, per_update) != args.steps:
-            print(f"train_driver: --steps {args.steps} rounded up to {whole_updates(args.steps, per_update)} "
-                  f"(whole PPO updates of {per_update} steps)", file=sys.stderr)
-        _, summary = train(args.steps, args.seed, out, args.copies, args.race_steps, args.crash_penalty,
-                           args.progress_weight, args.minutes, args.n_steps)
-    except ValueError as exc:
-        print(f"train_driver: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(summary, indent=2))
-    print(f"saved {out / MODEL_NAME}")
-    return 0
+
+    def run():
+        say_rounding("train_driver", args.steps, args.n_steps * 2 * args.copies, "steps")
+        return train(args.steps, args.seed, out, args.copies, args.race_steps, args.crash_penalty,
+                     args.progress_weight, args.minutes, args.n_steps)
+
+    return run_training("train_driver", run, out, MODEL_NAME)
 
 
 if __name__ == "__main__":
