@@ -373,3 +373,33 @@ def test_background_compile_replaces_a_damaged_library(background_only, capfd):
     second = facchinei("fac_bg_cut")  # not loaded: deleted, compiled again in the background
     assert not second.compiled and second.wait_compiled(timeout=120)
     assert "deleted, to be rebuilt" in capfd.readouterr().err
+
+
+@pytest.mark.parametrize("jit", [False, pytest.param(True, marks=pytest.mark.skipif(not compiler_available(),
+                                                                                     reason="no C compiler"))])
+def test_one_evaluation_gives_what_the_solvers_computed_in_numpy(jit):
+    """The residual's Fischer-Burmeister values and the Jacobian's scaled form, evaluated with
+    F (the semismooth Newton's fast path), equal the numpy arithmetic they replace, bit for bit,
+    on every kind of bound (free, lower, upper, both) and at the kink phi(0, 0)."""
+    from gne_racing_env.games.solvers.semismooth_newton import FischerBurmeister
+
+    z = ca.SX.sym("z", 4)
+    th = ca.SX.sym("th", 1)
+    F = ca.vertcat(z[0] ** 2 - th[0] * z[1], ca.sin(z[1]) + z[2] * z[3], z[0] * z[2] - 1.0, ca.exp(z[3]) - z[1])
+    lb, ub = np.array([-np.inf, 0.0, -np.inf, -1.0]), np.array([np.inf, np.inf, 2.0, 1.0])
+    mcp = ParametricMCP(F, z, th, lb=lb, ub=ub, name=f"fused_{int(jit)}", jit=jit)
+    fb = FischerBurmeister(lb, ub)
+    fun, jac = mcp._bind([0.7])
+    rng = np.random.default_rng(0)
+    points = [rng.normal(size=4) for _ in range(50)] + [np.array([1.0, 0.0, 1.0, 0.0])]  # z1 = 0 = F1: the kink
+    for point in points:
+        F_z, Phi, da, db = fun.fischer_burmeister(point)
+        np.testing.assert_array_equal(F_z, fun(point))
+        for fused, numpy_value in zip((Phi, da, db), fb(point, F_z)):
+            np.testing.assert_array_equal(fused, numpy_value)
+        r, d = rng.normal(size=4), rng.normal(size=4)
+        J = mcp.jacobian(point, [0.7])
+        expected = J.data * r[J.indices]
+        expected[J.indices == np.repeat(np.arange(4), np.diff(J.indptr))] += d
+        np.testing.assert_array_equal(jac.scaled_values(point, r, d), expected)
+        np.testing.assert_array_equal(jac.values(point), J.data)  # unscaled again after a scaled call

@@ -1,5 +1,6 @@
 """The alpha response map: every cell from the same starts, rates, best response, headroom, CLI."""
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -67,3 +68,26 @@ def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
         code = exc.code
     assert code == 2
     assert text in capsys.readouterr().err
+
+
+def test_resume_keeps_the_finished_starts_and_races_the_rest(tmp_path):
+    config = RespondConfig(scenario="corner", starts=2, seed=4, steps=3, ego_alphas=(0.05, 1.0), opponent_alphas=(1.0,))
+    run_respond(config, tmp_path, progress=False)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    saved["records"][0]["marker"] = "kept"  # a finished start is not raced again
+    (tmp_path / "results.json").write_text(json.dumps(saved))
+    more = replace(config, starts=3)
+    results = run_respond(more, tmp_path, progress=False, resume=True)
+    assert results["starts"] == 3 and results["complete"] and [r["index"] for r in results["records"]] == [0, 1, 2]
+    assert results["records"][0]["marker"] == "kept"
+    fresh = run_respond(more, tmp_path / "fresh", progress=False)
+    assert [r["cells"] for r in fresh["records"]] == [r["cells"] for r in results["records"]]
+
+
+def test_resume_refuses_another_map(tmp_path):
+    config = RespondConfig(scenario="corner", starts=1, seed=4, steps=2, ego_alphas=(1.0,), opponent_alphas=(1.0,))
+    run_respond(config, tmp_path, progress=False)
+    with pytest.raises(ValueError, match="another seed"):
+        run_respond(replace(config, seed=5), tmp_path, progress=False, resume=True)
+    with pytest.raises(ValueError, match="cannot resume"):
+        run_respond(config, tmp_path / "empty", progress=False, resume=True)

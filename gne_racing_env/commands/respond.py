@@ -21,6 +21,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/respond"), help="output directory")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the finished starts of the map in --out (same scenario, seed, steps and alphas; "
+                             "--starts may be more) and race the rest")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -28,7 +31,7 @@ def _run(args: argparse.Namespace) -> int:
     config = RespondConfig(scenario=args.scenario, starts=args.starts, seed=args.seed, steps=args.steps,
                            ego_alphas=alphas, opponent_alphas=alphas)
     check_output_dir(args.out)
-    results = run_respond(config, args.out, workers=args.workers, backend=args.backend)
+    results = run_respond(config, args.out, workers=args.workers, backend=args.backend, resume=args.resume)
     print(markdown_table(results))
     print(f"wrote {args.out / 'results.json'}, {args.out / 'table.md'} and {args.out / 'response_map.png'}")
     return 0

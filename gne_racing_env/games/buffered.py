@@ -11,27 +11,39 @@ import numpy as np
 
 
 class BufferedFunction:
-    """``fn`` with its inputs and first output bound to preallocated arrays.
+    """``fn`` with its inputs and outputs bound to preallocated arrays.
 
-    ``inputs[i]`` holds input ``i`` and ``output`` the output: their structural nonzeros in
-    column-major order (shapes default to flat; a row-major ``(n, 6)`` array is CasADi's
-    column-major ``(6, n)``). ``f(*arrays)`` copies the given leading inputs in, evaluates
-    and returns a copy of the output; inputs not given keep their last values (a parameter
-    set once for many calls). Not thread-safe: one instance owns its buffers.
+    ``inputs[i]`` holds input ``i`` and ``outputs[j]`` output ``j`` (``output`` is the first):
+    their structural nonzeros in column-major order (shapes default to flat; a row-major
+    ``(n, 6)`` array is CasADi's column-major ``(6, n)``; ``out_shape`` shapes the first
+    output). ``f(*arrays)`` copies the given leading inputs in, evaluates and returns a copy
+    of the first output; :meth:`all_outputs` returns copies of every output. Inputs not given
+    keep their last values (a parameter set once for many calls). Not thread-safe: one
+    instance owns its buffers.
     """
 
     def __init__(self, fn: ca.Function, in_shapes=None, out_shape=None):
         self.fn = fn
         in_shapes = in_shapes or [(fn.nnz_in(i),) for i in range(fn.n_in())]
         self.inputs = [np.zeros(shape) for shape in in_shapes]
-        self.output = np.zeros(out_shape or (fn.nnz_out(0),))
+        self.outputs = [np.zeros(out_shape or (fn.nnz_out(0),))] + [np.zeros(fn.nnz_out(j)) for j in range(1, fn.n_out())]
+        self.output = self.outputs[0]
         self._buffer, self._evaluate = fn.buffer()
         for i, array in enumerate(self.inputs):
             self._buffer.set_arg(i, memoryview(array))
-        self._buffer.set_res(0, memoryview(self.output))
+        for j, array in enumerate(self.outputs):
+            self._buffer.set_res(j, memoryview(array))
 
-    def __call__(self, *arrays) -> np.ndarray:
+    def _run(self, arrays) -> None:
         for bound, array in zip(self.inputs, arrays):
             bound[...] = array
         self._evaluate()
+
+    def __call__(self, *arrays) -> np.ndarray:
+        self._run(arrays)
         return self.output.copy()
+
+    def all_outputs(self, *arrays) -> tuple[np.ndarray, ...]:
+        """Like calling, but copies of every output."""
+        self._run(arrays)
+        return tuple(out.copy() for out in self.outputs)

@@ -28,16 +28,43 @@ from .buffered import BufferedFunction
 from .jit import BackgroundCompile, compile_functions, jit_mode
 from .solvers import MCPResult, natural_residual, solve_mcp
 from .solvers.base import check_bounds, check_point
+from .solvers.semismooth_newton import fischer_burmeister_casadi
+
+
+class _BoundResidual:
+    """``F`` with ``theta`` fixed: ``fun(z)`` gives ``F(z)``; ``fun.fischer_burmeister(z)``
+    gives ``(F, Phi, da, db)`` of the MCP's own ``bounds`` in one evaluation (the
+    semismooth Newton's fast path, see :func:`~.solvers.semismooth_newton.fischer_burmeister_casadi`)."""
+
+    def __init__(self, fn: BufferedFunction, lb: np.ndarray, ub: np.ndarray):
+        self._fn = fn
+        self.bounds = (lb, ub)
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        return self._fn(z)
+
+    def fischer_burmeister(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
+        return self._fn.all_outputs(z)
 
 
 class _BoundJacobian:
     """``dF/dz`` with ``theta`` fixed: ``jac(z)`` gives CSC, ``jac.values(z)`` only its
-    nonzeros on the fixed pattern ``(indptr, indices)`` (the solvers' fast path)."""
+    nonzeros on the fixed pattern ``(indptr, indices)`` and ``jac.scaled_values(z, r, d)``
+    those of ``diag(r) dF/dz + diag(d)`` (the solvers' fast paths)."""
 
     def __init__(self, fn: BufferedFunction, indptr: np.ndarray, indices: np.ndarray):
-        self.values = fn
+        self._fn = fn
         self.indptr, self.indices = indptr, indices
         self.n = indptr.size - 1
+        self._ones, self._zeros = np.ones(self.n), np.zeros(self.n)
+
+    def scaled_values(self, z: np.ndarray, r: np.ndarray, d: np.ndarray) -> np.ndarray:
+        self._fn.inputs[2][:] = r
+        self._fn.inputs[3][:] = d
+        return self._fn(z)
+
+    def values(self, z: np.ndarray) -> np.ndarray:
+        return self.scaled_values(z, self._ones, self._zeros)
 
     def __call__(self, z: np.ndarray) -> sp.csc_matrix:
         return sp.csc_matrix((self.values(z), self.indices, self.indptr), shape=(self.n, self.n))
@@ -85,8 +112,13 @@ class ParametricMCP:
         pattern = J.sparsity() + ca.Sparsity.diag(self.n)
         J = ca.project(J, pattern)
         P = ca.jacobian(F, theta)
-        functions = [ca.Function(f"{name}_F", [z, theta], [ca.densify(F)]),
-                     ca.Function(f"{name}_J", [z, theta], [J]),
+        F = ca.densify(F)
+        # the solvers' matrices diag(r) J + diag(d) in one evaluation, and F with its
+        # Fischer-Burmeister values: the same arithmetic as the numpy paths they replace
+        r, d = type(z).sym("r", self.n), type(z).sym("d", self.n)
+        scaled = ca.project(J * ca.repmat(r, 1, self.n) + ca.diag(d), pattern)
+        functions = [ca.Function(f"{name}_F", [z, theta], [F, *fischer_burmeister_casadi(z, F, self.lb, self.ub)]),
+                     ca.Function(f"{name}_J", [z, theta, r, d], [scaled]),
                      ca.Function(f"{name}_P", [z, theta], [P])]
         self.compiled, self._background = False, None
         mode = "now" if jit else (jit_mode(functions[:2]) if jit is None else None)
@@ -181,7 +213,7 @@ class ParametricMCP:
             return (lambda z: np.asarray(F(z), dtype=float).reshape(-1)), J
         self._F.inputs[1][:] = th
         self._J.inputs[1][:] = th
-        return self._F, _BoundJacobian(self._J, self._J_indptr, self._J_indices)
+        return _BoundResidual(self._F, self.lb, self.ub), _BoundJacobian(self._J, self._J_indptr, self._J_indices)
 
     def residual(self, z, theta=None) -> np.ndarray:
         """``F(z; theta)``, shape ``(n,)``."""

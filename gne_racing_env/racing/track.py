@@ -259,50 +259,55 @@ class Track:
             return s - self.length * ca.floor(s / self.length)
         return s
 
-    def _casadi_piecewise(self, s, pieces, before, after):
-        """``pieces[i](t)`` on segment ``i`` (``t`` = distance into it), ``before``/``after`` past the ends."""
+    def _casadi_segment(self, s):
+        """``(t, row)`` of a CasADi ``s``: ``t`` the distance into its segment (m) and ``row``
+        the segment's ``[s_0, x_0, y_0, theta_0, kappa, sin theta_0, cos theta_0, divisor,
+        straight]`` (``divisor``: ``kappa``, or 1 on a straight; ``straight``: 1 or 0); open
+        tracks add the tangent straights before the start and after the end.
+
+        The row is *selected* (an ``if_else`` chain over constants) and the callers evaluate
+        one formula with it. An expression graph evaluates every branch of an ``if_else`` with
+        its derivatives, so one formula per segment would cost the whole track at every lookup
+        (the two-car L-track game's Jacobian: 118k instructions that way, 102k this way).
+        """
+        def row(s0, xy, theta, kappa):
+            return ca.DM([float(s0), float(xy[0]), float(xy[1]), float(theta), float(kappa), math.sin(theta),
+                          math.cos(theta), float(kappa) if kappa != 0.0 else 1.0, float(kappa == 0.0)])
+
         s = self._casadi_s(s)
         k = len(self.segments)
-        out = after(s - self.length) if not self.closed else pieces[k - 1](s - self.s_start[k - 1])
+        rows = [row(*args) for args in zip(self.s_start, self.xy_start, self.theta_start, self.kappa_seg)]
+        out = rows[k - 1] if self.closed else row(self.length, self.end_xy, self.end_theta, 0.0)
         upper = np.append(self.s_start[1:], self.length)
         last = k - 1 if self.closed else k  # on closed tracks the last segment takes the seam
         for i in reversed(range(last)):
-            out = ca.if_else(s < upper[i], pieces[i](s - self.s_start[i]), out)
+            out = ca.if_else(s < upper[i], rows[i], out)
         if not self.closed:
-            out = ca.if_else(s < 0, before(s), out)
-        return out
+            out = ca.if_else(s < 0, row(0.0, self.xy_start[0], self.theta_start[0], 0.0), out)
+        return s - out[0], out
 
     def kappa_casadi(self, s):
-        """:meth:`kappa` for a CasADi SX/MX ``s`` (piecewise constant via ``if_else``)."""
-        pieces = [lambda t, c=float(c): 0 * t + c for c in self.kappa_seg]
-        zero = lambda t: 0 * t  # noqa: E731
-        return self._casadi_piecewise(s, pieces, zero, zero)
+        """:meth:`kappa` for a CasADi SX/MX ``s`` (piecewise constant)."""
+        return self._casadi_segment(s)[1][4]
 
     def heading_casadi(self, s):
-        """:meth:`heading` for a CasADi SX/MX ``s`` (piecewise linear via ``if_else``)."""
-        pieces = [lambda t, a=float(a), c=float(c): a + c * t for a, c in zip(self.theta_start, self.kappa_seg)]
-        return self._casadi_piecewise(s, pieces, lambda t: 0 * t + float(self.theta_start[0]),
-                                      lambda t: 0 * t + float(self.end_theta))
+        """:meth:`heading` for a CasADi SX/MX ``s`` (piecewise linear)."""
+        t, row = self._casadi_segment(s)
+        return row[3] + row[4] * t
 
     def centerline_casadi(self, s):
         """:meth:`centerline` for a CasADi SX/MX ``s``: returns ``(X, Y)``."""
-        def piece(i, axis):
-            x0, y0 = (float(v) for v in self.xy_start[i])
-            th0, kap = float(self.theta_start[i]), float(self.kappa_seg[i])
-            if kap == 0.0:
-                return (lambda t: x0 + t * math.cos(th0)) if axis == 0 else (lambda t: y0 + t * math.sin(th0))
-            if axis == 0:
-                return lambda t: x0 + (ca.sin(th0 + kap * t) - math.sin(th0)) / kap
-            return lambda t: y0 - (ca.cos(th0 + kap * t) - math.cos(th0)) / kap
-
-        th_s, th_e = float(self.theta_start[0]), float(self.end_theta)
-        ex, ey = (float(v) for v in self.end_xy)
-        k = len(self.segments)
-        x = self._casadi_piecewise(s, [piece(i, 0) for i in range(k)], lambda t: t * math.cos(th_s),
-                                   lambda d: ex + d * math.cos(th_e))
-        y = self._casadi_piecewise(s, [piece(i, 1) for i in range(k)], lambda t: t * math.sin(th_s),
-                                   lambda d: ey + d * math.sin(th_e))
-        return x, y
+        t, row = self._casadi_segment(s)
+        x0, y0, theta0, sin0, cos0, divisor, straight = (row[j] for j in (1, 2, 3, 5, 6, 7, 8))
+        line = (x0 + t * cos0, y0 + t * sin0)
+        turns = self.kappa_seg != 0.0
+        if not turns.any():
+            return line
+        theta = theta0 + divisor * t
+        arc = (x0 + (ca.sin(theta) - sin0) / divisor, y0 - (ca.cos(theta) - cos0) / divisor)
+        if turns.all() and self.closed:  # no straight anywhere, not even beyond the ends
+            return arc
+        return ca.if_else(straight, line[0], arc[0]), ca.if_else(straight, line[1], arc[1])
 
     # ------------------------------------------------------------------ drawing
     def sample_s(self, ds: float = 0.02) -> np.ndarray:

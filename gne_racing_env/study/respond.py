@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -164,23 +165,62 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_respond(config: RespondConfig, out_dir, workers: int = 1, backend: str = "local", progress: bool = True) -> dict:
+def _resumed_records(config: RespondConfig, path: Path, starts: list[dict]) -> list[dict]:
+    """The finished starts of a previous map in ``path`` (its ``results.json``), checked to be
+    this map's: the same configuration but for the number of starts, and the same start states.
+    ``ValueError`` (one line) if they are not."""
+    try:
+        previous = json.loads(path.read_text())
+        old, records = previous["config"], previous["records"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"cannot resume from {path}: {exc}") from None
+    new = {**asdict(config), "ego_alphas": list(config.ego_alphas), "opponent_alphas": list(config.opponent_alphas)}
+    differ = [k for k in new if k != "starts" and old.get(k) != new[k]]
+    if differ:
+        raise ValueError(f"cannot resume from {path}: its map has another {', '.join(differ)} "
+                         f"({', '.join(f'{old.get(k)!r}' for k in differ)})")
+    kept = [r for r in records if r["index"] < config.starts]
+    for r in kept:
+        if not all(np.array_equal(np.asarray(r["start"][car]), np.asarray(starts[r["index"]][car]).tolist())
+                   for car in r["start"]):
+            raise ValueError(f"cannot resume from {path}: its start {r['index']} is not this map's")
+    return kept
+
+
+def _save(config: RespondConfig, records: list[dict], out: Path) -> dict:
+    """Summarize ``records`` and write ``results.json`` (atomically), ``table.md`` and the heatmaps."""
+    results = summarize(config, sorted(records, key=lambda r: r["index"]))
+    partial = out / "results.json.partial"
+    partial.write_text(json.dumps(results, indent=1))
+    partial.replace(out / "results.json")
+    (out / "table.md").write_text(markdown_table(results))
+    plot_response_map(results, out / "response_map.png")
+    return results
+
+
+def run_respond(config: RespondConfig, out_dir, workers: int = 1, backend: str = "local", progress: bool = True,
+                resume: bool = False, save_every: float = 300.0) -> dict:
     """Race the map; write ``results.json``, ``table.md`` and ``response_map.png`` to ``out_dir``.
 
-    On Ctrl-C the starts finished so far (every cell of each) are summarized and saved
-    (``"complete": false``) before ``KeyboardInterrupt`` propagates.
+    The finished starts (every cell of each) are saved every ``save_every`` seconds
+    (``"complete": false`` until the last), and on Ctrl-C before ``KeyboardInterrupt``
+    propagates. ``resume=True`` keeps the finished starts of ``out_dir/results.json`` (the same
+    map, see :func:`_resumed_records`; more starts than it had are allowed) and races the rest.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    records: list[dict] = []
+    starts = sample_starts(config)
+    records = _resumed_records(config, out / "results.json", starts) if resume else []
+    done = {r["index"] for r in records}
+    todo = [(i, start) for i, start in enumerate(starts) if i not in done]
+    results, last_save = None, time.monotonic()
     try:
-        for record in run_jobs(CellRacer, config, enumerate(sample_starts(config)), workers, backend, progress,
-                               "starts (every cell)", "start"):
+        for record in run_jobs(CellRacer, config, todo, workers, backend, progress, "starts (every cell)", "start"):
             records.append(record)
+            if time.monotonic() - last_save >= save_every:
+                _save(config, records, out)
+                last_save = time.monotonic()
     finally:
         if records:
-            results = summarize(config, records)
-            (out / "results.json").write_text(json.dumps(results, indent=1))
-            (out / "table.md").write_text(markdown_table(results))
-            plot_response_map(results, out / "response_map.png")
+            results = _save(config, records, out)
     return results

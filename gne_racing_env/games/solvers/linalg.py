@@ -174,12 +174,18 @@ class NewtonSystem:
 
         ``jac(z)`` returns the Jacobian (sparse or dense); a ``jac`` with ``values(z)`` and
         fixed ``indptr``/``indices`` attributes (a CSC pattern) is called for the nonzeros only
-        (``values`` must return a new array: it is scaled in place).
+        (``values`` must return a new array: it is scaled in place); one that also has
+        ``scaled_values(z, r, d)`` (the nonzeros of ``diag(r) J(z) + diag(d)``, the same
+        arithmetic) is asked for the whole matrix, when its pattern holds the diagonal.
         """
         values = getattr(jac, "values", None)
         if values is not None:
             if jac.indices is not self._indices:
                 self._analyze(jac.indptr, jac.indices)
+            scaled = getattr(jac, "scaled_values", None)
+            if scaled is not None and self._p.merge is None:  # the whole matrix in one evaluation
+                d = np.zeros(self.n) if diag is None else diag
+                return scaled(z, np.ones(self.n) if row_scale is None else row_scale, d + self.eta if self.eta else d)
             jdata = values(z)
             data = jdata if self._p.merge is None else None
         else:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -87,6 +88,46 @@ class FischerBurmeister:
         return Phi, da, db
 
 
+def fischer_burmeister_casadi(z, F, lb: np.ndarray, ub: np.ndarray):
+    """:class:`FischerBurmeister` for CasADi columns ``z`` and ``F = F(z)``: ``(Phi, da, db)``.
+
+    The same arithmetic in the same order (``hypot``, ``1 - a / r``, the kink at ``r = 0``),
+    so a compiled residual that returns them gives the numpy evaluation's values.
+    """
+    fb = FischerBurmeister(lb, ub)
+    n = z.numel()
+    Phi, da, db = type(z)(F), type(z).zeros(n), type(z).ones(n)
+
+    def phi(a, b):
+        r = ca.hypot(a, b)
+        rs = ca.if_else(r > 0, r, 1.0)
+        return a + b - r, ca.if_else(r > 0, 1.0 - a / rs, _KINK), ca.if_else(r > 0, 1.0 - b / rs, _KINK)
+
+    if fb.lower.size:
+        i = fb.lower.tolist()
+        Phi[i], da[i], db[i] = phi(z[i] - fb.lb_lower, F[i])
+    if fb.upper.size:
+        i = fb.upper.tolist()
+        v, pa, pb = phi(fb.ub_upper - z[i], -F[i])
+        Phi[i], da[i], db[i] = -v, pa, pb
+    if fb.both.size:
+        i = fb.both.tolist()
+        v, ca_, cb = phi(fb.ub_both - z[i], -F[i])
+        v, pa, pb = phi(z[i] - fb.lb_both, -v)
+        Phi[i], da[i], db[i] = v, pa + pb * ca_, pb * cb
+    return Phi, da, db
+
+
+def _fused_evaluation(fun, lb: np.ndarray, ub: np.ndarray):
+    """``fun.fischer_burmeister`` (``z -> (F, Phi, da, db)`` in one evaluation) if ``fun`` has
+    one for these bounds, else ``None``."""
+    fused = getattr(fun, "fischer_burmeister", None)
+    if fused is None:
+        return None
+    own_lb, own_ub = fun.bounds
+    return fused if np.array_equal(own_lb, lb) and np.array_equal(own_ub, ub) else None
+
+
 def semismooth_newton(
     fun: Callable[[np.ndarray], np.ndarray],
     jac: Callable[[np.ndarray], sp.spmatrix],
@@ -110,7 +151,11 @@ def semismooth_newton(
 ) -> MCPResult:
     """Solve the box MCP ``lb <= z <= ub ⟂ F(z)`` by semismooth Newton on Fischer–Burmeister.
 
-    ``fun(z)`` returns ``F(z)``, ``jac(z)`` its sparse Jacobian. ``memory``: length of the
+    ``fun(z)`` returns ``F(z)``, ``jac(z)`` its sparse Jacobian; a ``fun`` with
+    ``fischer_burmeister(z) -> (F, Phi, da, db)`` for ``bounds == (lb, ub)`` (a
+    :class:`~gne_racing_env.games.mcp.ParametricMCP`'s, compiled with ``F``) is evaluated
+    once per point instead of ``F`` and then :class:`FischerBurmeister` (the same values).
+    ``memory``: length of the
     nonmonotone merit history (1 = monotone Armijo); ``armijo``: sufficient-decrease
     constant; ``rho, power``: the descent test; ``min_step``: smallest line-search step;
     ``regularization``: always-on ``eta`` of the Newton matrix; ``linear_solver``:
@@ -134,10 +179,14 @@ def semismooth_newton(
         return MCPResult(z=z.copy(), converged=status == "solved", status=status, residual=res,
                          iterations=it, solve_time=limits.elapsed(), method="semismooth_newton", message=message)
 
-    F = checked_residual(fun, z)
+    fused = _fused_evaluation(fun, lb, ub)
+    if fused is not None:
+        F, Phi, da, db = fused(z)
+    else:
+        F = checked_residual(fun, z)
+        Phi, da, db = fb(z, F)
     if not np.isfinite(F).all():
         return result("nonfinite", z, None, "F is not finite at the start point")
-    Phi, da, db = fb(z, F)
     psi = 0.5 * float(Phi @ Phi)
     history = [psi]
     best, since_best = np.inf, 0
@@ -175,9 +224,13 @@ def semismooth_newton(
         t = 1.0
         while True:
             z_t = z + t * d
-            F_t = fun(z_t)
+            if fused is not None:
+                F_t, Phi_t, da_t, db_t = fused(z_t)
+            else:
+                F_t = fun(z_t)
             if np.isfinite(F_t).all():
-                Phi_t = fb.value(z_t, F_t)
+                if fused is None:
+                    Phi_t = fb.value(z_t, F_t)
                 psi_t = 0.5 * float(Phi_t @ Phi_t)
                 if psi_t <= reference + armijo * t * slope:
                     break
@@ -189,7 +242,7 @@ def semismooth_newton(
         if verbose:
             print(f"fb {it:4d}  merit {psi:8.2e}  nat {nat:8.2e}  step {t:6.4f}  direction {kind}")
         z, F, psi = z_t, F_t, psi_t
-        Phi, da, db = fb(z, F)
+        Phi, da, db = (Phi_t, da_t, db_t) if fused is not None else fb(z, F)
         history.append(psi)
         if len(history) > memory:
             history.pop(0)
