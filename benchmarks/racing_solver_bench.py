@@ -20,7 +20,7 @@ resampled too and counted (a GNE-MPC agent reports them as ``"contact"``). For e
   primal, polished by the MCP portfolio (the time includes the NLP);
 - ``warm, CasADi VM``: the same warm solve on a copy of the game whose MCP runs in CasADi's
   virtual machine (``jit=False``) -- the speed-up of compiling the game to C, measured on
-  the same instances (the benchmark waits for the compile first, ~40 s once per machine);
+  the same instances (the benchmark waits for the compile first, ~1 min once per machine);
 - ``MCP alone (lane-keeping start)``: the baseline, our MCP solver (``method="auto"``)
   from the constant-speed lane-keeping rollouts, no NLP.
 

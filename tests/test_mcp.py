@@ -219,13 +219,14 @@ def test_a_compile_running_elsewhere_is_waited_for_not_repeated(background_only)
 
     F, z, th = _facchinei_expressions()
     functions = [ca.Function("fac_other_F", [z, th], [F]), ca.Function("fac_other_J", [z, th], [ca.jacobian(F, z)])]
-    lib = jit_module.library_path(functions, "fac_other")
+    flags = jit_module.BACKGROUND_FLAGS
+    lib = jit_module.library_path(functions, "fac_other", flags)
     lib.parent.mkdir(parents=True, exist_ok=True)
     lib.with_suffix(".building").touch()  # another process is compiling it
     job = jit_module.BackgroundCompile(functions, "fac_other")
     assert job.poll() is None and not job.failed
     assert not list(background_only.glob("*.c"))  # no source written, no compiler started
-    jit_module.compile_functions(functions, "fac_other")  # "the other process" finishes
+    jit_module.compile_functions(functions, "fac_other", flags)  # "the other process" finishes
     assert job.poll() is not None
 
 def test_an_unwritable_cache_keeps_the_virtual_machine(tmp_path, monkeypatch):

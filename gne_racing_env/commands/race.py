@@ -79,7 +79,7 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
                   f"median {np.median(times):.1f} ms, p95 {np.percentile(times, 95):.1f} ms, max {times.max():.1f} ms")
     if any(agent.game.mcp.compiling for agent in agents.values() if hasattr(agent, "game")):
         print("  (solved in CasADi's virtual machine: the game's C version is compiling in the background, "
-              "~40 s once per machine; later runs use it)")
+              "~1 min once per machine; later runs use it)")
     if gif is not None:
         save_episode(result.frames, gif, fps=1.0 / env.dt)
         print(f"saved {gif}")

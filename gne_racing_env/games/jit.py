@@ -5,8 +5,8 @@ function compiled by gcc runs 5-8x faster (the two-car racing game's Jacobian: 8
 650 us). Compiling costs ~0.25 ms per instruction at ``-O1``, so :func:`jit_mode` compiles
 problems of up to :data:`JIT_INSTRUCTIONS` at once (:func:`compile_functions`, a few
 seconds), larger ones up to :data:`JIT_BACKGROUND_MAX` in a detached process
-(:class:`BackgroundCompile`, ~40 s for the racing game) while the caller keeps using the
-virtual machine. Libraries are cached in :data:`CACHE_DIR` under a hash of the serialized
+(:class:`BackgroundCompile`, at ``-O2``, ~65 s for the racing game) while the caller keeps
+using the virtual machine. Libraries are cached in :data:`CACHE_DIR` under a hash of the serialized
 functions, so each problem compiles once per user and machine.
 
 A cached library is code this process runs, so the cache is guarded (:func:`safe_cache`):
@@ -209,6 +209,12 @@ def _load_built(lib: Path, names: list[str]) -> list[ca.Function]:
     return loaded
 
 
+#: Compiler flags of the background libraries: the large hot paths of long runs. ``-O2`` solves the
+#: recorded warm solves of the two-car racing game 5-15% faster than ``-O1`` (bitwise the same
+#: solutions; ``benchmarks/warm_solve_replay.py``) for ~1.6x its compile time and ~15% more memory.
+BACKGROUND_FLAGS = ("-O2",)
+
+
 class BackgroundCompile:
     """Compiles ``functions`` to :func:`library_path` in a detached process (it finishes even
     if this one exits; ``flock`` makes the machine's background compiles take turns).
@@ -225,7 +231,7 @@ class BackgroundCompile:
     #: A marker older than this (s) is left over from a killed compile and is ignored.
     STALE_MARKER = 1800.0
 
-    def __init__(self, functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",)):
+    def __init__(self, functions: list[ca.Function], name: str, flags: tuple[str, ...] = BACKGROUND_FLAGS):
         self.names = [f.name() for f in functions]
         cache = safe_cache()
         self.lib = library_path(functions, name, flags, cache)
@@ -286,7 +292,7 @@ class BackgroundCompile:
 #: above, the one-time compile grows past a few seconds (~0.25 ms per instruction at ``-O1``).
 JIT_INSTRUCTIONS = (2_000, 25_000)
 #: Up to this many instructions ``jit=None`` compiles in the background instead (the two-car
-#: racing game, ~140k: ~40 s and ~1.4 GB once per machine, then an 8x faster Jacobian; the
+#: racing game, ~140k: ~1 min at -O2 once per machine, then an 8x faster Jacobian; the
 #: three- and four-car games, ~230k and ~330k, so that N-car closed loops run compiled too).
 JIT_BACKGROUND_MAX = 400_000
 #: ``GNE_RACING_JIT``: ``auto`` (default, the policy above), ``small`` (never in the

@@ -85,7 +85,7 @@ class ParametricMCP:
         mid-sized problems now (the 50-variable lane change, 11k instructions: Jacobian
         2.2 us compiled vs 60 us, a one-time 2-4 s compile), large ones in the background
         (:class:`BackgroundCompile`; the racing game, 140k instructions: Jacobian 81 us vs
-        650 us after a one-time ~40 s compile) while the virtual machine serves the solves
+        650 us after a one-time ~1 min compile) while the virtual machine serves the solves
         until the library is ready; a failed compile silently keeps the virtual machine.
         :attr:`compiled` says which one runs; :meth:`wait_compiled` blocks for it.
 

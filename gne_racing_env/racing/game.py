@@ -153,7 +153,7 @@ class RacingGame:
         config: the :class:`GameConfig` (default :data:`PAPER_GAME`); keyword ``overrides``
             (``horizon=4``, ``d_safe=0.45``, ...) replace single fields of it.
         jit: compile the game's MCP to C (:class:`~gne_racing_env.games.mcp.ParametricMCP`;
-            default ``None``: in the background, once per machine and configuration, ~40 s
+            default ``None``: in the background, once per machine and configuration, ~1 min
             for two cars; the solves use CasADi's virtual machine until it is ready).
     """
 
@@ -388,7 +388,7 @@ class RacingGame:
         ``x_source`` / ``row_source`` map them to :meth:`_potential_nlp`'s variables
         (``-1 - j``: initial-state entry ``j``) and rows. FATROP runs in CasADi's virtual
         machine until its functions are compiled (:mod:`~gne_racing_env.games.jit` policy: in
-        the background, ~40 s once per machine for two cars).
+        the background, ~1 min once per machine for two cars).
         """
         if self._stagewise is not None:
             return self._stagewise
