@@ -98,8 +98,9 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         return float(np.clip(np.exp(np.interp(np.log(est.alpha), opponent, ego)), *self.alpha_bounds))
 
     def act(self, states) -> np.ndarray:
-        """Update the estimate with ``states``, re-set alpha, then act as :class:`GNEMPCAgent`."""
-        self.estimator.update(states)
+        """Update the estimate with ``states`` (and the agent's own previous solve as the
+        estimator's ``reference``), re-set alpha, then act as :class:`GNEMPCAgent`."""
+        self.estimator.update(states, reference=self.last_act_solution)
         self.alpha = self.choose_alpha()
         est = self.estimator
         low, high = est.interval(0.9)

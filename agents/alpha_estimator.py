@@ -21,6 +21,18 @@ Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid
   (they are handed its solution as their next warm start) and the step costs one solve.
   Otherwise only the replicas with posterior weight ``>= min_weight`` solve; the others
   take the prediction of the nearest grid point that did (piecewise-constant in log alpha).
+- **A reference** (``update(states, reference=ego.last_solution)``): the ego's own solve of
+  the same game from the previous states (any factors). When its collision multipliers are
+  all zero it is the gate, and the step costs no solve at all.
+- **Continuation** (``continuation=True``): while the rows are active, the grid points that
+  need a prediction are solved by continuation in alpha from one seed -- the reference when
+  given (no replica solve), else the most probable replica's own solve -- walking outward
+  along the grid, each solve warm-started from its neighbour's solution at the same states.
+  Measured on a paper_mc race (seed 1, opponent alpha 0.2): ~5.7 ms per grid point against
+  ~15 ms for a replica's solve from its own shifted history, the same first steering within
+  3 mrad in 88% of the grid points (the rest mostly at alphas 20 and 50, on other solution
+  branches). The replica at the right alpha is then no longer the opponent's own computation
+  unless it is the seed.
 - **Likelihood**. Each predicted input is pushed through the simulator step
   (:meth:`~gne_racing_env.racing.vehicle.Vehicle.step`, the env's 10-sub-step RK4, with its
   input and speed clipping) from the previous observed state and compared with the observed
@@ -52,7 +64,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from gne_racing_env.checks import positive_float, positive_int
-from gne_racing_env.racing.game import GameConfig, RacingGame
+from gne_racing_env.racing.game import GameConfig, RacingGame, RacingSolution
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import Vehicle, VehicleParams
 
@@ -95,6 +107,8 @@ class AlphaEstimator:
             posterior weight solve (and the most probable one); the others take the prediction
             of the nearest replica (in the grid) that solved, and are warm-started from the first
             replica's solution. 0 solves them all.
+        continuation: predict the active steps by continuation in alpha from one seed (module
+            docstring) instead of one solve per replica from its own history.
         substeps: RK4 sub-steps of the simulator the states come from (the env's 10).
         tol, time_limit: the replicas' solver tolerance and per-solve wall limit (s), as the
             opponent's :class:`GNEMPCAgent`.
@@ -116,7 +130,7 @@ class AlphaEstimator:
                  input_noise: tuple[float, float] = (0.05, 0.003),
                  observation_noise: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
                  p_other: float = 0.05, other_input_noise: tuple[float, float] = (1.0, 0.1),
-                 outlier_rate: float = 0.05, min_weight: float = 0.02,
+                 outlier_rate: float = 0.05, min_weight: float = 0.02, continuation: bool = False,
                  substeps: int = 10, tol: float = 1e-6, time_limit: float = 0.5):
         self.game = agent_game(track, 2, vehicle_params, config, game)
         for name, car in (("ego", ego), ("opponent", opponent)):
@@ -139,6 +153,7 @@ class AlphaEstimator:
         if not 0.0 <= min_weight < 1.0:
             raise ValueError(f"min_weight must be in [0, 1), got {min_weight!r}")
         self.outlier_rate, self.min_weight = float(outlier_rate), float(min_weight)
+        self.continuation, self.tol, self.time_limit = bool(continuation), float(tol), time_limit
         self.range = (low, high)
         self.log_grid = np.linspace(np.log(low), np.log(high), n)
         #: The grid of alphas (the opponent's factor over ours).
@@ -219,13 +234,17 @@ class AlphaEstimator:
             raise ValueError("AlphaEstimator: call reset() before update() or reading the estimate")
 
     # ------------------------------------------------------------------ filtering
-    def update(self, states: Mapping) -> float:
+    def update(self, states: Mapping, reference: RacingSolution | None = None) -> float:
         """Take the cars' 6-states ``{car: [v, e_psi, s, e_y, X, Y]}`` after a reset or an env step.
 
         The first call after :meth:`reset` only stores the states; every later one compares
         the opponent's move since the previous call with each grid point's prediction.
+        ``reference``: a converged solve of this estimator's game from the *previous* states
+        (those of the previous call), e.g. the ego's ``last_solution`` before it plans again;
+        it saves solves (module docstring) and changes nothing else.
         Returns :attr:`last_information` (nats). Raises ``ValueError`` before :meth:`reset`,
-        for a missing or unknown car, or for non-finite or malformed states.
+        for a missing or unknown car, for non-finite or malformed states, or for a reference
+        that is not a converged solve from the previous states.
         """
         self._require_reset()
         if not isinstance(states, Mapping):
@@ -235,15 +254,15 @@ class AlphaEstimator:
         except KeyError as exc:
             raise ValueError(f"AlphaEstimator.update: {exc.args[0]}") from None
         start = time.process_time()
-        prev, self._prev = self._prev, x
         self.last_information = 0.0
-        if prev is not None:
-            self._filter(prev, x)
+        if self._prev is not None:
+            self._filter(self._prev, x, reference)  # (a bad reference raises before any change)
+        self._prev = x
         self.update_times.append(time.process_time() - start)
         return self.last_information
 
-    def _filter(self, prev: dict[str, np.ndarray], x: dict[str, np.ndarray]) -> None:
-        predictions = self._predict(prev)
+    def _filter(self, prev: dict[str, np.ndarray], x: dict[str, np.ndarray], reference) -> None:
+        predictions = self._predict(prev, reference)
         self.last_predictions = predictions
         loglik, loglik_other = self._loglik(prev[self.opponent], x[self.opponent], predictions)
         # forgetting: the opponent may have re-drawn its alpha (and its kind) from the prior
@@ -266,8 +285,21 @@ class AlphaEstimator:
         self.information.append(self.last_information)
         self.informative |= self.last_information > INFORMATIVE_NATS
 
-    def _predict(self, prev: dict[str, np.ndarray]) -> np.ndarray:
-        """Every replica's input ``(K, 2)`` at the previous states, the gate first (module docstring)."""
+    def _predict(self, prev: dict[str, np.ndarray], reference) -> np.ndarray:
+        """Every grid point's input ``(K, 2)`` at the previous states (module docstring)."""
+        pilot = self.replicas[0]
+        planned = pilot.start_status(prev) == "ok"
+        if reference is not None and planned:  # (else the opponent brakes: the replicas say so, unsolved)
+            self._check_reference(reference, pilot.project(prev))
+            if np.max(reference.solution.sigma, initial=0.0) <= SIGMA_INACTIVE:
+                self.last_gated = True
+                for replica in self.replicas:
+                    replica.last_solution = reference
+                return np.tile(self._applied(reference), (len(self.replicas), 1))
+        need = self.posterior >= self.min_weight
+        if self.continuation and planned and reference is not None:
+            self.last_gated = False
+            return self._nearest(self._continue(pilot.project(prev), reference, self._log_alpha(reference), need))
         first = int(np.argmax(self.posterior))
         pilot = self.replicas[first]
         u = np.full((len(self.replicas), 2), np.nan)
@@ -276,21 +308,75 @@ class AlphaEstimator:
         sol = pilot.last_solution
         self.last_gated = bool(pilot.stats.last_status == "solved" and sol is not None
                                and np.max(sol.solution.sigma, initial=0.0) <= SIGMA_INACTIVE)
+        if self.continuation and planned and pilot.stats.last_status == "solved" and not self.last_gated:
+            chained = self._continue(pilot.project(prev), sol, self.log_grid[first], need)
+            chained[first] = u[first]
+            return self._nearest(chained)
         for k, replica in enumerate(self.replicas):
             if k == first:
                 continue
             if self.last_gated:
                 u[k] = u[first]
-            elif self.posterior[k] >= self.min_weight:
+            elif need[k]:
                 u[k] = replica.act(prev)
                 self.solves += 1
                 continue
             # the pilot's solution is the next warm start of the replicas that did not solve:
             # continuation in the factors from the current state
             replica.last_solution = sol
+        return self._nearest(u)
+
+    def _continue(self, x: dict[str, np.ndarray], seed, seed_log_alpha: float, need: np.ndarray) -> np.ndarray:
+        """Inputs ``(K, 2)`` (``nan``: not solved) by continuation in alpha from ``seed`` (a solve
+        from the projected states ``x`` at ``log alpha = seed_log_alpha``): outward along the
+        grid from the seed's nearest grid point to the farthest point that ``need`` s one, each
+        solve warm-started from the previous one; a failed solve ends its direction."""
+        k0 = int(np.argmin(np.abs(self.log_grid - seed_log_alpha)))
+        need = need.copy()
+        need[k0] = True
+        u = np.full((len(self.grid), 2), np.nan)
+        reached = {}
+        if abs(self.log_grid[k0] - seed_log_alpha) < 1e-12:
+            u[k0], reached[k0] = self._applied(seed), seed
+        for path in (range(k0, len(self.grid)), range(k0, -1, -1)):
+            wanted = [k for k in path if need[k]]
+            guess = seed
+            for k in path[:path.index(wanted[-1]) + 1] if wanted else ():
+                if k not in reached:
+                    sol = self.game.solve(x, factors=self.game.alpha_factors(self.opponent, float(self.grid[k])),
+                                          initial_guess=guess.solution, tol=self.tol, time_limit=self.time_limit)
+                    self.solves += 1
+                    if not sol.converged:
+                        break
+                    u[k], reached[k] = self._applied(sol), sol
+                guess = reached[k]
+        for k, replica in enumerate(self.replicas):
+            replica.last_solution = reached.get(k, seed)
+        return u
+
+    def _nearest(self, u: np.ndarray) -> np.ndarray:
+        """Each grid point's input, or the nearest (in the grid) solved one's where it has none."""
         solved = np.flatnonzero(np.isfinite(u[:, 0]))
         nearest = solved[np.argmin(np.abs(np.arange(len(u))[:, None] - solved[None, :]), axis=1)]
         return u[nearest]
+
+    def _applied(self, sol: RacingSolution) -> np.ndarray:
+        """The opponent's first input of a solve, clipped as the agent applies it."""
+        return np.clip(sol.inputs[self.opponent][0], self._low, self._high)
+
+    def _log_alpha(self, sol: RacingSolution) -> float:
+        """``log`` of the opponent's factor over ours in a solve."""
+        factors = sol.solution.factors
+        return float(np.log(np.mean(factors[self.opponent]) / np.mean(factors[self.ego])))
+
+    def _check_reference(self, reference, x: dict[str, np.ndarray]) -> None:
+        """``ValueError`` unless ``reference`` is a converged solve from the projected states ``x``."""
+        if not isinstance(reference, RacingSolution) or not reference.converged:
+            raise ValueError("reference must be a converged RacingSolution of the estimator's game")
+        for car, state in x.items():
+            if car not in reference.states or not np.allclose(reference.states[car][0, :4], state[:4],
+                                                              rtol=0.0, atol=1e-9):
+                raise ValueError("reference was not solved from the previous states given to update()")
 
     def _loglik(self, prev: np.ndarray, observed: np.ndarray, predictions: np.ndarray):
         """Gaussian log-likelihoods of the observed next state under each prediction and under "other"."""

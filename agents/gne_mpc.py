@@ -81,6 +81,13 @@ class GNEMPCAgent(MPCAgent):
         self._alpha = positive_float("alpha", value)
         self.factors = self.game.alpha_factors(self.agent_id, self._alpha)
 
+    @property
+    def last_act_solution(self) -> RacingSolution | None:
+        """The solve of the latest :meth:`act`, from that call's states; ``None`` when that call
+        did not solve (a fallback) or nothing was planned since :meth:`reset`. It is what an
+        :class:`~agents.alpha_estimator.AlphaEstimator` takes as its ``reference`` at the next step."""
+        return self.last_solution if self.stats.last_status == "solved" else None
+
     def budget(self) -> float:
         """This step's time budget in seconds (see ``time_limit``)."""
         if self.time_limit is not None:

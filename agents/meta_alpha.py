@@ -115,8 +115,10 @@ class AlphaObserver:
             raise ValueError("states must be finite 6-states [v, e_psi, s, e_y, X, Y]")
         return ego, opp
 
-    def update(self, states) -> None:
-        """Take the states one race step after the previous ones; updates the opponent's behaviour."""
+    def update(self, states, reference=None) -> None:
+        """Take the states one race step after the previous ones; updates the opponent's behaviour.
+        ``reference``: the ego's solve from the previous states, for the estimator
+        (:meth:`AlphaEstimator.update`; saves its solves)."""
         ego, opp = self._pair(states)
         if self._previous is None:
             raise ValueError("AlphaObserver.update before reset")
@@ -129,7 +131,7 @@ class AlphaObserver:
                                     EMA_WEIGHT * lateral + (1 - EMA_WEIGHT) * b[3]])
         self._previous = (ego, opp)
         if self.estimator is not None:
-            self.estimator.update(states)
+            self.estimator.update(states, reference=reference)
 
     def observation(self, alpha: float, time_left: float) -> np.ndarray:
         """The observation for the latest states, the ego's current ``alpha`` and ``time_left`` in [0, 1]."""
@@ -246,8 +248,8 @@ class MetaAlphaAgent(GNEMPCAgent):
         """Update the observation, re-pick alpha if a decision is due, play the GNE-MPC step."""
         if self._t == 0:
             self.observer.reset(states)
-        else:
-            self.observer.update(states)
+        else:  # with the own plan from the previous states as the estimator's reference, as the env does
+            self.observer.update(states, reference=self.last_act_solution)
         if self._t % self.k == 0:
             obs = self.observer.observation(self.alpha, max(0.0, 1.0 - self._t / self.steps))
             action, _ = self.model.predict(obs, deterministic=True)

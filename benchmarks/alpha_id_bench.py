@@ -10,14 +10,17 @@ Monte Carlo starts (``paper_mc``, top speeds ``PAPER_MC_V_MAX``), 6 s races (60 
   (:func:`agents.opponents.sample_opponent`);
 - ``blind``: the opponent-blind MPC, which is not a GNE agent (no true alpha).
 
-Two estimators watch every race: one fed the exact states, one fed noisy states (1 cm on
-``s`` and ``e_y`` -- i.e. on positions --, 0.01 rad on ``e_psi``; speed exact), each with
-the matching observation noise (and, noisy, a larger input noise: :data:`NOISY_INPUT_NOISE`). Per estimator and opponent kind:
+Up to three estimators watch every race (:data:`ESTIMATORS`, ``--estimators``): ``exact`` fed
+the exact states; ``fast`` fed the exact states and the ego's own plan from the previous states
+as its ``reference``, predicting by continuation in alpha; ``noisy`` fed noisy states (1 cm on
+``s`` and ``e_y`` -- i.e. on positions --, 0.01 rad on ``e_psi``; speed exact), each with the
+matching observation noise (and, noisy, a larger input noise: :data:`NOISY_INPUT_NOISE`).
+Per estimator and opponent kind:
 
 - ``informative``: share of races that ever became informative (``est.informative``);
 - ``err@0.5/1/2 s``: median ``|log alpha_hat - log alpha|`` once the race has had 5 / 10 / 20
   steps of *interaction* (steps at which the collision rows were active at the estimator's
-  first solve, i.e. its gate was open), over the races that got that far (count in brackets);
+  gate -- its first solve, or its reference --, i.e. the gate was open), over the races that got that far (count in brackets);
 - ``cover@1 s``: share of those races whose 90% interval contains the true alpha at 1 s;
 - ``switch delay``: seconds of interaction after the switch until the estimate is nearer (in
   log) to the new alpha than to the old one; median over the switches that got detected,
@@ -29,7 +32,7 @@ the matching observation noise (and, noisy, a larger input noise: :data:`NOISY_I
 Targets: err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detected within 1 s
 of interaction; update mean <= 3 ms.
 
-    python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--json out.json]
+    python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--workers 2] [--json out.json]
 
 Ctrl-C (or SIGTERM) stops the run and scores the starts whose races (every opponent kind) are finished.
 """
@@ -37,17 +40,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import time
 
 import numpy as np
-from tqdm import tqdm
 
 from agents import EGO, OPPONENT, GNEMPCAgent, agent_game
 from agents.alpha_estimator import AlphaEstimator
 from agents.opponents import Opponent, OpponentSpec, sample_opponent
 from gne_racing_env import parallel_env
+from gne_racing_env.commands.options import check_output_file
 from gne_racing_env.racing import PAPER_MC_V_MAX
+from gne_racing_env.study.runner import run_jobs
 
 ALPHAS = (0.05, 0.2, 1.0, 5.0, 20.0)
 STEPS = 60
@@ -57,6 +62,10 @@ POSITION_NOISE, HEADING_NOISE = 0.01, 0.01
 #: measured on paper_mc seeds 1-2 (alpha 1, 80 steps) a replica's steering then differs from the
 #: opponent's by 0.042 rad (standard deviation; median 0.012, p90 0.068), acceleration by 0.003.
 NOISY_INPUT_NOISE = (0.05, 0.04)
+#: The estimators: ``exact`` (exact states, one replica solve per grid point from its own
+#: history), ``fast`` (exact states, the ego's own plan as the reference and continuation in
+#: alpha: ``AlphaEstimator(continuation=True)``), ``noisy`` (noisy states, as ``exact``).
+ESTIMATORS = ("exact", "fast", "noisy")
 
 
 def noisy(track, states: dict, rng: np.random.Generator) -> dict:
@@ -82,6 +91,7 @@ def race(env, ego, opponent, estimators, seed: int) -> dict:
     traces = {name: [] for name in estimators}
     observed = {"exact": env.states}
     observed["noisy"] = noisy(env.track, observed["exact"], rng)
+    observed["fast"] = observed["exact"]
     for name, est in estimators.items():
         est.reset()
         est.update(observed[name])
@@ -89,10 +99,13 @@ def race(env, ego, opponent, estimators, seed: int) -> dict:
         states = env.states
         truth = opponent.spec.alpha_at(step)
         env.step({EGO: ego.act(states), OPPONENT: opponent.act(states)})
+        # the ego's plan from the previous states: the fast estimator's reference
+        reference = ego.last_act_solution
         observed = {"exact": env.states}
         observed["noisy"] = noisy(env.track, observed["exact"], rng)
+        observed["fast"] = observed["exact"]
         for name, est in estimators.items():
-            est.update(observed[name])
+            est.update(observed[name], reference=reference if name == "fast" else None)
             traces[name].append((truth, est.alpha, *est.interval(0.9), not est.last_gated, est.last_information,
                                  est.update_times[-1], est.informative, est.p_other))
         if not env.agents:
@@ -158,56 +171,95 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+class BenchWorker:
+    """One process's env, game, ego, opponent and the two estimators (a study worker of
+    :func:`~gne_racing_env.study.runner.run_jobs`); ``race(job)`` races one start against every
+    opponent kind."""
+
+    def __init__(self, config: dict):
+        self.env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
+        game = agent_game(self.env.track, 2, self.env.params)
+        game.mcp.wait_compiled()
+        self.ego = GNEMPCAgent(EGO, alpha=1.0, game=game)
+        self.opponent = Opponent(OPPONENT, self.env.track, self.env.params, game=game)
+        every = {"exact": lambda: AlphaEstimator(EGO, OPPONENT, game=game),
+                 "fast": lambda: AlphaEstimator(EGO, OPPONENT, game=game, continuation=True),
+                 "noisy": lambda: AlphaEstimator(EGO, OPPONENT, game=game, input_noise=NOISY_INPUT_NOISE,
+                                                 observation_noise=(1e-3, HEADING_NOISE, POSITION_NOISE))}
+        self.estimators = {name: every[name]() for name in config["estimators"]}
+
+    def race(self, job: tuple[int, dict]) -> dict:
+        """``job = (seed, {kind: OpponentSpec})``: ``{kind: (traces per estimator, switch step)}``."""
+        seed, specs = job
+        out = {}
+        for kind, spec in specs.items():
+            self.opponent.set_spec(spec)
+            out[kind] = (race(self.env, self.ego, self.opponent, self.estimators, seed), spec.switch_step)
+        return out
+
+
+def _kinds() -> dict:
+    """The opponent kinds; ``None``: a switching opponent drawn per start."""
+    kinds = {f"alpha = {a:g}": OpponentSpec("normalized", a, a) for a in ALPHAS}
+    kinds["switching"] = None
+    kinds["blind"] = OpponentSpec("blind")
+    return kinds
+
+
+def _write(path: str, records: list[dict], seed: int, complete: bool) -> dict:
+    """Score the finished starts and, with ``path``, save them (atomically); returns the results."""
+    results = {obs: {kind: score([r[kind][0][obs] for r in records], [r[kind][1] for r in records])
+                     for kind in records[0]} for obs in records[0][next(iter(records[0]))][0]}
+    if path:
+        tmp = f"{path}.tmp"
+        with open(tmp, "w") as f:
+            json.dump({"races": len(records), "seed": seed, "steps": STEPS, "complete": complete,
+                       "results": results}, f, indent=1)
+        os.replace(tmp, path)
+    return results
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--races", type=int, default=100, help="starts per opponent kind (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="first start seed")
-    parser.add_argument("--json", help="write the results (and the settings) to this JSON file")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (same results for any number)")
+    parser.add_argument("--estimators", default=",".join(ESTIMATORS),
+                        help=f"comma-separated estimators to run, of {', '.join(ESTIMATORS)} (default: all)")
+    parser.add_argument("--json", help="write the results (and the settings) to this JSON file; "
+                                       "rewritten after every finished start")
     args = parser.parse_args(argv)
     if args.races < 1:
         parser.error("--races must be at least 1")
+    if args.workers < 1:
+        parser.error("--workers must be at least 1")
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
+    if not names or set(names) - set(ESTIMATORS):
+        parser.error(f"--estimators must name some of {', '.join(ESTIMATORS)}, got {args.estimators!r}")
+    if args.json:
+        try:
+            check_output_file(args.json, "--json")
+        except ValueError as exc:
+            parser.error(str(exc))
 
-    env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
-    game = agent_game(env.track, 2, env.params)
-    game.mcp.wait_compiled()
-    ego = GNEMPCAgent(EGO, alpha=1.0, game=game)
-    opponent = Opponent(OPPONENT, env.track, env.params, game=game)
-    estimators = {"exact": AlphaEstimator(EGO, OPPONENT, game=game),
-                  "noisy": AlphaEstimator(EGO, OPPONENT, game=game, input_noise=NOISY_INPUT_NOISE,
-                                          observation_noise=(1e-3, HEADING_NOISE, POSITION_NOISE))}
-    kinds = {f"alpha = {a:g}": OpponentSpec("normalized", a, a) for a in ALPHAS}
-    kinds["switching"] = None
-    kinds["blind"] = OpponentSpec("blind")
-    switch_rng = np.random.default_rng(args.seed)
-    collected = {obs: {kind: [] for kind in kinds} for obs in estimators}
-    switch_at = {kind: [] for kind in kinds}
-    started, done = time.perf_counter(), 0
+    kinds = _kinds()
+    switch_rng = np.random.default_rng(args.seed)  # drawn before any race: the same for any --workers
+    jobs = [(args.seed + i, {kind: sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None
+                             else spec for kind, spec in kinds.items()}) for i in range(args.races)]
+    records, started = [], time.perf_counter()
     signal.signal(signal.SIGTERM, _interrupt)  # a background run (SIGINT ignored) stops on SIGTERM
     try:  # Ctrl-C (SIGINT) stops after the finished starts and scores them
-        with tqdm(total=args.races * len(kinds), desc="races") as bar:
-            for i in range(args.races):
-                traces = {}
-                for kind, spec in kinds.items():
-                    spec = sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None else spec
-                    opponent.set_spec(spec)
-                    traces[kind] = (race(env, ego, opponent, estimators, args.seed + i), spec.switch_step)
-                    bar.update()
-                for kind, (trace, switch_step) in traces.items():
-                    for obs in estimators:
-                        collected[obs][kind].append(trace[obs])
-                    switch_at[kind].append(switch_step)
-                done += 1
+        for record in run_jobs(BenchWorker, {"estimators": names}, jobs, workers=args.workers, desc="starts", unit="start"):
+            records.append(record)
+            _write(args.json, records, args.seed, complete=len(records) == len(jobs))
     except KeyboardInterrupt:
-        print(f"\ninterrupted: scoring the {done} finished starts")
-    if not done:
+        print(f"\ninterrupted: scoring the {len(records)} finished starts")
+    if not records:
         return
-    results = {obs: {kind: score(collected[obs][kind], switch_at[kind]) for kind in kinds} for obs in estimators}
-    print(f"\n{done} paper_mc starts per opponent kind (seeds {args.seed}..{args.seed + done - 1}), "
-          f"6 s races, {time.perf_counter() - started:.0f} s wall\n")
+    results = _write(args.json, records, args.seed, complete=len(records) == len(jobs))
+    print(f"\n{len(records)} paper_mc starts per opponent kind (seeds {args.seed}..{args.seed + len(records) - 1}), "
+          f"6 s races, {time.perf_counter() - started:.0f} s wall, {args.workers} worker(s)\n")
     print(table(results))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"races": done, "seed": args.seed, "steps": STEPS, "results": results}, f, indent=1)
 
 
 if __name__ == "__main__":

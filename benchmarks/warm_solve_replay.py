@@ -10,7 +10,7 @@ and, with ``--compare`` (a previous replay's ``--save``), how many solutions are
 identical and how many agree to 1e-9.
 
     python benchmarks/warm_solve_replay.py --record warm.npz [--races 10] [--seed 5]
-    python benchmarks/warm_solve_replay.py --replay warm.npz [--save out.npz] [--compare ref.npz]
+    python benchmarks/warm_solve_replay.py --replay warm.npz [--save out.npz] [--compare ref.npz] [--newton-cap 15]
 """
 from __future__ import annotations
 
@@ -57,8 +57,12 @@ def record(path: Path, races: int, seed: int) -> int:
     return len(solves)
 
 
-def replay(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CPU seconds, solved flags and solutions of every recorded solve, with today's code."""
+def replay(path: Path, newton_cap: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CPU seconds, solved flags and solutions of every recorded solve, with today's code.
+
+    ``newton_cap``: instead of the recorded method, semismooth Newton for at most that many
+    iterations, then (if it fails) the portfolio's cold order from the same start (the interior
+    point first): the portfolio without the rest of a stalled warm Newton stage."""
     data = np.load(path)
     env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX)  # the recorded game's cars
     game = GNEMPCAgent("car_0", track=env.track, vehicle_params=env.params).game
@@ -69,7 +73,13 @@ def replay(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for theta, z0, values, method in zip(data["theta"], data["z0"], data["options"], data["method"]):
         options = {k: (int(v) if k == "max_iter" else float(v)) for k, v in zip(OPTIONS[1:], values) if np.isfinite(v)}
         begin = time.process_time()
-        res = mcp.solve(theta, z0, method=str(method), warm_start=True, **options)
+        if newton_cap is None:
+            res = mcp.solve(theta, z0, method=str(method), warm_start=True, **options)
+        else:
+            options = {k: v for k, v in options.items() if k != "max_iter"}
+            res = mcp.solve(theta, z0, method="semismooth_newton", warm_start=True, max_iter=newton_cap, **options)
+            if not res.converged:
+                res = mcp.solve(theta, z0, method="auto", warm_start=False, **options)
         cpu.append(time.process_time() - begin)
         solved.append(res.converged)
         z.append(res.z)
@@ -84,6 +94,8 @@ def main(argv=None) -> int:
     p.add_argument("--replay", type=Path, help="replay the warm solves saved here")
     p.add_argument("--save", type=Path, help="save the replay's solutions here (.npz)")
     p.add_argument("--compare", type=Path, help="a previous replay's --save: count identical solutions")
+    p.add_argument("--newton-cap", type=int, help="replay as: Newton for at most this many iterations, "
+                                                   "then the interior point from the start (see replay())")
     args = p.parse_args(argv)
     if not (args.record or args.replay):
         p.error("give --record PATH or --replay PATH")
@@ -91,7 +103,7 @@ def main(argv=None) -> int:
         n = record(args.record, args.races, args.seed)
         print(f"recorded {n} warm solves of {args.races} races (seed {args.seed}) to {args.record}")
     if args.replay:
-        cpu, solved, z = replay(args.replay)
+        cpu, solved, z = replay(args.replay, args.newton_cap)
         ms = cpu * 1e3
         print(f"| solves | solved | CPU total (s) | mean (ms) | median | p95 | p99 | max |\n|---|---|---|---|---|---|---|---|\n"
               f"| {ms.size} | {solved.sum()} | {cpu.sum():.2f} | {ms.mean():.2f} | {np.median(ms):.2f} | "
@@ -101,8 +113,10 @@ def main(argv=None) -> int:
         if args.compare:
             ref = np.load(args.compare)
             same = int(np.all(z == ref["z"], axis=1).sum())
-            close = int((np.abs(z - ref["z"]).max(axis=1) < 1e-9).sum())
-            print(f"against {args.compare}: {same}/{z.shape[0]} bitwise identical, {close} within 1e-9; "
+            gap = np.abs(z - ref["z"]).max(axis=1)
+            close, near = int((gap < 1e-9).sum()), int((gap < 1e-4).sum())
+            print(f"against {args.compare}: {same}/{z.shape[0]} bitwise identical, {close} within 1e-9, "
+                  f"{near} within 1e-4 (the same solution); "
                   f"CPU total {cpu.sum():.2f} s vs {ref['cpu'].sum():.2f} s ({cpu.sum() / ref['cpu'].sum():.2f}x)")
     return 0
 

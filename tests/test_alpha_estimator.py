@@ -3,7 +3,9 @@
 Scripted races on the L track's first straight: a normalized GNE-MPC ego (car_0) beside and
 behind a slower GNE-MPC opponent (car_1), so the collision rows are active from the first
 step. A 5-point grid over [0.02, 50] (0.02, 0.141, 1, 7.07, 50) keeps the tests fast; the
-opponent plays grid alphas, whose replicas reproduce its solves.
+opponent plays grid alphas, whose replicas reproduce its solves. Each test runs the estimator
+both ways: replicas solving from their own history, and ``fast`` (the ego's own plan as the
+reference, continuation in alpha from it).
 """
 import math
 
@@ -30,12 +32,13 @@ def game():
     return RacingGame(make_track("L"), config=CLOSED_LOOP_GAME)
 
 
-def run(game, start, alphas, steps):
-    """Race ``steps`` steps, the opponent playing ``alphas[t]`` at step t; the estimator's trace."""
+def run(game, start, alphas, steps, fast=False):
+    """Race ``steps`` steps, the opponent playing ``alphas[t]`` at step t; the estimator's trace.
+    ``fast``: the estimator predicts by continuation from the ego's plan (its reference)."""
     env = parallel_env(track="L", n_cars=2)
     ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
     opponent = GNEMPCAgent("car_1", alpha=alphas[0], game=game, time_limit=NO_LIMIT)
-    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT)
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, continuation=fast)
     env.reset(options={"initial_states": start})
     est.reset()
     est.update(env.states)
@@ -44,7 +47,8 @@ def run(game, start, alphas, steps):
         opponent.alpha = alphas[t]
         states = env.states
         env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
-        est.update(env.states)
+        reference = ego.last_act_solution if fast else None
+        est.update(env.states, reference=reference)
         trace.append((est.alpha, est.interval(0.9), est.last_information, est.informative))
     return est, trace
 
@@ -61,8 +65,9 @@ def test_the_grid_and_the_prior_are_log_uniform_over_the_range(game):
     assert not est.informative
 
 
-def test_recovers_a_known_alpha_in_an_interacting_race(game):
-    est, trace = run(game, CLOSE, [GRID[1]] * 6, 6)
+@pytest.mark.parametrize("fast", [False, True], ids=["replicas", "fast"])
+def test_recovers_a_known_alpha_in_an_interacting_race(game, fast):
+    est, trace = run(game, CLOSE, [GRID[1]] * 6, 6, fast)
     alpha, (low, high), first_information, informative = trace[0]
     assert informative and first_information > 0.5              # the first step already told it most
     for alpha, (low, high), _, _ in trace:
@@ -72,18 +77,20 @@ def test_recovers_a_known_alpha_in_an_interacting_race(game):
     assert est.p_other < 0.01                                    # it is a GNE agent
 
 
-def test_stays_at_the_prior_without_interaction(game):
-    est, trace = run(game, FAR, [GRID[1]] * 5, 5)
+@pytest.mark.parametrize("fast", [False, True], ids=["replicas", "fast"])
+def test_stays_at_the_prior_without_interaction(game, fast):
+    est, trace = run(game, FAR, [GRID[1]] * 5, 5, fast)
     assert not est.informative and est.last_gated
     assert all(info == pytest.approx(0.0, abs=1e-12) for _, _, info, _ in trace)
     np.testing.assert_allclose(est.posterior, est.prior, atol=1e-12)
     assert est.alpha == pytest.approx(1.0)
     assert est.interval(0.9) == pytest.approx((0.02 * 2500 ** 0.05, 0.02 * 2500 ** 0.95))
-    assert est.solves == 5                                       # one gate solve per step, no grid
+    assert est.solves == (0 if fast else 5)                      # one gate solve per step (or the ego's), no grid
 
 
-def test_follows_a_switch_from_aggressive_to_yielding(game):
-    est, trace = run(game, CLOSE, [GRID[1]] * 8 + [GRID[3]] * 8, 16)
+@pytest.mark.parametrize("fast", [False, True], ids=["replicas", "fast"])
+def test_follows_a_switch_from_aggressive_to_yielding(game, fast):
+    est, trace = run(game, CLOSE, [GRID[1]] * 8 + [GRID[3]] * 8, 16, fast)
     alpha, (low, high), _, _ = trace[7]
     assert low <= GRID[1] <= high and alpha < 0.3                # aggressive before the switch
     alpha, (low, high), _, _ = trace[-1]
@@ -110,6 +117,14 @@ def test_bad_inputs_raise_value_errors(game):
         est.update([states["car_0"], states["car_1"]])
     with pytest.raises(ValueError, match="level"):
         est.interval(1.0)
+    ego = GNEMPCAgent("car_0", game=game, time_limit=NO_LIMIT)
+    est.update(states)
+    env.step({"car_0": ego.act(states), "car_1": np.zeros(2)})
+    ego.act(env.states)
+    with pytest.raises(ValueError, match="previous states"):      # a plan from the new states, not the previous
+        est.update(env.states, reference=ego.last_solution)
+    with pytest.raises(ValueError, match="converged RacingSolution"):
+        est.update(env.states, reference="plan")
     for kwargs in ({"opponent": "car_7"}, {"opponent": "car_0"}, {"grid_size": 1}, {"alpha_range": (5, 1)},
                    {"switch_rate": 1.0}, {"input_noise": (0.0, 0.01)}, {"p_other": 0.0}):
         with pytest.raises(ValueError):

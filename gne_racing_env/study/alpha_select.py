@@ -201,7 +201,8 @@ class AlphaSelectEnv(gymnasium.Env):
             self._t += 1
             for car, info in infos.items():
                 self._progress[car] = info["progress"]
-            self.observer.update(self.race.states)
+            # the ego's plan from the states before the step: the estimator's reference
+            self.observer.update(self.race.states, reference=self.ego.last_act_solution)
             crash, offtrack = bool(infos[EGO]["contact"]), bool(infos[EGO]["off_track"])
             if crash or offtrack or EGO not in self.race.agents:  # crashed, or finished an open track
                 break
