@@ -330,7 +330,8 @@ class AlphaEstimator:
         """Inputs ``(K, 2)`` (``nan``: not solved) by continuation in alpha from ``seed`` (a solve
         from the projected states ``x`` at ``log alpha = seed_log_alpha``): outward along the
         grid from the seed's nearest grid point to the farthest point that ``need`` s one, each
-        solve warm-started from the previous one; a failed solve ends its direction."""
+        solve warm-started from the previous one; a failed solve ends its direction. At least
+        one entry is finite."""
         k0 = int(np.argmin(np.abs(self.log_grid - seed_log_alpha)))
         need = need.copy()
         need[k0] = True
@@ -352,6 +353,8 @@ class AlphaEstimator:
                 guess = reached[k]
         for k, replica in enumerate(self.replicas):
             replica.last_solution = reached.get(k, seed)
+        if not reached:  # an off-grid seed and every solve failed: the seed's input stands for the grid
+            u[k0] = self._applied(seed)
         return u
 
     def _nearest(self, u: np.ndarray) -> np.ndarray:
