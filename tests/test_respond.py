@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from gne_racing_env.cli import main
-from gne_racing_env.study.respond import RespondConfig, cell_name, run_respond, sample_starts, summarize
+from gne_racing_env.study.respond import (RespondConfig, cell_name, markdown_table, run_respond, sample_starts,
+                                         summarize)
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +55,31 @@ def test_a_crash_prone_alpha_is_not_a_best_response(small):
     synthetic = summarize(config, records)
     assert all(r["ego_alpha"] == 1.0 for r in synthetic["best_response"])
     assert synthetic["headroom"]["best_fixed_alpha"] == 1.0 and synthetic["headroom"]["headroom"] == 0.0
+
+
+def test_the_priced_headroom_answers_each_opponent_by_its_score(small):
+    config, _, _ = small
+    # against opponent 1: the aggressive ego (0.05) wins starts 0-1 and collides in 2-3, the
+    # normalized one wins start 0 cleanly; against 20: 0.05 wins all four, 1.0 starts 0-1.
+    # Price 1: scores 0 and 0.25 against 1, 1 and 0.5 against 20 -> the oracle answers 1 with 1.0
+    # and 20 with 0.05 (0.625 per race); the best fixed alpha is 0.05 (0.5): headroom 0.125.
+    def cell(a, b, k):
+        if b == 20.0:
+            return {"win": a == 0.05 or k < 2, "crash": False, "offtrack": False, "final_gap": 1.0}
+        if a == 0.05:
+            return {"win": k < 2, "crash": k >= 2, "offtrack": False, "final_gap": 0.0}
+        return {"win": k == 0, "crash": False, "offtrack": False, "final_gap": 0.0}
+    records = [{"cells": {cell_name(a, b): cell(a, b, k) for a in (0.05, 1.0) for b in (1.0, 20.0)}} for k in range(4)]
+    results = summarize(config, records)
+    one = {p["price"]: p for p in results["priced_headroom"]}[1.0]
+    assert {r["opponent_alpha"]: r["ego_alpha"] for r in one["answers"]} == {1.0: 1.0, 20.0: 0.05}
+    assert one["oracle_score"] == pytest.approx(0.625) and one["oracle_contact_rate"] == 0.0
+    assert one["best_fixed_alpha"] == 0.05 and one["best_fixed_score"] == pytest.approx(0.5)
+    assert one["best_fixed_contact_rate"] == pytest.approx(0.25)
+    assert one["headroom"] == pytest.approx(0.125)
+    lo, hi = one["headroom_ci95"]
+    assert lo < 0.125 < hi
+    assert "Contact priced at 1 win(s)" in markdown_table(results)
 
 
 @pytest.mark.parametrize("argv, text", [

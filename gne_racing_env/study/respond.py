@@ -23,7 +23,11 @@ From the map (:func:`summarize`):
   the win rate of playing the best response to each (an oracle that knows the opponent's alpha,
   chosen in hindsight) minus that of the best single ego alpha (among those within the same
   contact limit against every opponent alpha), with a 95% interval from the per-start paired
-  differences (normal approximation).
+  differences (normal approximation);
+- the same headroom with contact **priced** instead (:data:`CONTACT_PRICES`): a race scores
+  ``win - price * contact``, the oracle plays the best-scoring ego alpha against each opponent
+  alpha, the fixed choice is the best-scoring single alpha, any contact rate allowed (ties: the
+  first, most aggressive, alpha of the grid). Price 1: a contact costs as much as a win gains.
 """
 from __future__ import annotations
 
@@ -45,6 +49,8 @@ from .race import SCENARIOS, run_race
 from .runner import run_jobs
 from .stats import outcome_rates
 
+#: Prices of a contact, in wins, of the priced headroom (module docstring).
+CONTACT_PRICES = (1.0, 2.0)
 #: The default grid: 7 log-spaced alphas over [0.02, 50] with 1 (normalized) in the middle.
 DEFAULT_ALPHAS = tuple(float(a) for a in np.round(np.logspace(np.log10(0.02), np.log10(50), 7), 4))
 
@@ -132,15 +138,40 @@ def summarize(config: RespondConfig, records: list[dict]) -> dict:
     fixed = max(safe, key=lambda i: (wins[:, i, :].mean(), i == egos.index(1.0)))
     oracle_per_start = np.mean([wins[:, egos.index(best[b]), j] for j, b in enumerate(opps)], axis=0)
     diff = oracle_per_start - wins[:, fixed, :].mean(axis=1)
-    half = 1.96 * diff.std(ddof=1) / math.sqrt(diff.size) if diff.size > 1 else float("nan")
     headroom = {"oracle_win_rate": float(oracle_per_start.mean()), "best_fixed_alpha": egos[fixed],
                 "best_fixed_win_rate": float(wins[:, fixed, :].mean()), "headroom": float(diff.mean()),
-                "headroom_ci95": [float(diff.mean() - half), float(diff.mean() + half)]}
+                "headroom_ci95": _mean_ci95(diff)}
+    contacts = np.array([[[r["cells"][cell_name(a, b)]["crash"] for b in opps] for a in egos] for r in records],
+                        dtype=float)
     return {"config": {**asdict(config), "ego_alphas": list(egos), "opponent_alphas": list(opps)},
             "starts": len(records), "complete": len(records) == config.starts,
             "reference_crash_rate": reference, "cells": cells,
             "best_response": [{"opponent_alpha": b, "ego_alpha": best[b]} for b in opps],
-            "headroom": headroom, "records": records}
+            "headroom": headroom, "priced_headroom": [_priced_headroom(wins, contacts, egos, opps, price)
+                                                      for price in CONTACT_PRICES],
+            "records": records}
+
+
+def _mean_ci95(diff: np.ndarray) -> list[float]:
+    """95% interval of the mean of per-start paired differences (normal approximation)."""
+    half = 1.96 * diff.std(ddof=1) / math.sqrt(diff.size) if diff.size > 1 else float("nan")
+    return [float(diff.mean() - half), float(diff.mean() + half)]
+
+
+def _priced_headroom(wins: np.ndarray, contacts: np.ndarray, egos, opps, price: float) -> dict:
+    """The headroom when a race scores ``win - price * contact`` (module docstring); ``wins`` and
+    ``contacts`` are ``(starts, ego alphas, opponent alphas)`` arrays of 0/1."""
+    score = wins - price * contacts
+    answers = score.mean(axis=0).argmax(axis=0)  # per opponent alpha: the best-scoring ego alpha
+    fixed = int(score.mean(axis=(0, 2)).argmax())
+    oracle = np.mean([score[:, i, j] for j, i in enumerate(answers)], axis=0)
+    diff = oracle - score[:, fixed, :].mean(axis=1)
+    return {"price": price, "answers": [{"opponent_alpha": b, "ego_alpha": egos[i]} for b, i in zip(opps, answers)],
+            "oracle_score": float(oracle.mean()),
+            "oracle_contact_rate": float(np.mean([contacts[:, i, j] for j, i in enumerate(answers)])),
+            "best_fixed_alpha": egos[fixed], "best_fixed_score": float(score[:, fixed, :].mean()),
+            "best_fixed_contact_rate": float(contacts[:, fixed, :].mean()),
+            "headroom": float(diff.mean()), "headroom_ci95": _mean_ci95(diff)}
 
 
 def markdown_table(results: dict) -> str:
@@ -162,6 +193,13 @@ def markdown_table(results: dict) -> str:
               f"Headroom of knowing the opponent: oracle {100 * h['oracle_win_rate']:.1f}% vs best fixed alpha "
               f"{h['best_fixed_alpha']:g} {100 * h['best_fixed_win_rate']:.1f}%: {100 * h['headroom']:+.1f} points "
               f"[{100 * h['headroom_ci95'][0]:+.1f}, {100 * h['headroom_ci95'][1]:+.1f}]"]
+    for p in results.get("priced_headroom", []):
+        lines.append(f"Contact priced at {p['price']:g} win(s): oracle {100 * p['oracle_score']:.1f} (answers "
+                     + ", ".join(f"{r['opponent_alpha']:g} -> {r['ego_alpha']:g}" for r in p["answers"])
+                     + f"; contact {100 * p['oracle_contact_rate']:.1f}%) vs best fixed alpha {p['best_fixed_alpha']:g} "
+                     f"{100 * p['best_fixed_score']:.1f} (contact {100 * p['best_fixed_contact_rate']:.1f}%): "
+                     f"{100 * p['headroom']:+.1f} points [{100 * p['headroom_ci95'][0]:+.1f}, "
+                     f"{100 * p['headroom_ci95'][1]:+.1f}]")
     return "\n".join(lines) + "\n"
 
 
