@@ -59,26 +59,32 @@ def test_a_crash_prone_alpha_is_not_a_best_response(small):
 
 def test_the_priced_headroom_answers_each_opponent_by_its_score(small):
     config, _, _ = small
-    # against opponent 1: the aggressive ego (0.05) wins starts 0-1 and collides in 2-3, the
-    # normalized one wins start 0 cleanly; against 20: 0.05 wins all four, 1.0 starts 0-1.
-    # Price 1: scores 0 and 0.25 against 1, 1 and 0.5 against 20 -> the oracle answers 1 with 1.0
-    # and 20 with 0.05 (0.625 per race); the best fixed alpha is 0.05 (0.5): headroom 0.125.
+    # two kinds of start, A (starts 0, 1) and B (2, 3). Against opponent 1 the aggressive ego
+    # (0.05) wins A and collides in B, the normalized one wins A cleanly; against 20, 0.05 wins
+    # both, 1.0 only A. Price 1: scores 0 / 0.5 against 1, 1 / 0.5 against 20 -> the oracle answers
+    # 1 with 1.0 and 20 with 0.05 (0.75 per race); the best fixed alpha is 0.05 (0.5, tied with
+    # 1.0: the first wins the tie): headroom 0.25.
     def cell(a, b, k):
+        kind_a = k < 2
         if b == 20.0:
-            return {"win": a == 0.05 or k < 2, "crash": False, "offtrack": False, "final_gap": 1.0}
-        if a == 0.05:
-            return {"win": k < 2, "crash": k >= 2, "offtrack": False, "final_gap": 0.0}
-        return {"win": k == 0, "crash": False, "offtrack": False, "final_gap": 0.0}
+            return {"win": a == 0.05 or kind_a, "crash": False, "offtrack": False, "final_gap": 1.0}
+        return {"win": kind_a, "crash": a == 0.05 and not kind_a, "offtrack": False, "final_gap": 0.0}
     records = [{"cells": {cell_name(a, b): cell(a, b, k) for a in (0.05, 1.0) for b in (1.0, 20.0)}} for k in range(4)]
     results = summarize(config, records)
-    one = {p["price"]: p for p in results["priced_headroom"]}[1.0]
+    priced = {p["price"]: p for p in results["priced_headroom"]}
+    one = priced[1.0]
     assert {r["opponent_alpha"]: r["ego_alpha"] for r in one["answers"]} == {1.0: 1.0, 20.0: 0.05}
-    assert one["oracle_score"] == pytest.approx(0.625) and one["oracle_contact_rate"] == 0.0
+    assert one["oracle_score"] == pytest.approx(0.75) and one["oracle_contact_rate"] == 0.0
     assert one["best_fixed_alpha"] == 0.05 and one["best_fixed_score"] == pytest.approx(0.5)
     assert one["best_fixed_contact_rate"] == pytest.approx(0.25)
-    assert one["headroom"] == pytest.approx(0.125)
+    assert one["headroom"] == pytest.approx(0.25)
     lo, hi = one["headroom_ci95"]
-    assert lo < 0.125 < hi
+    assert lo < 0.25 < hi
+    # each half of the starts (even, odd) holds one start of each kind, so it chooses as the whole
+    # map does and the held-out headroom is the same
+    assert one["headroom_cv"] == pytest.approx(0.25)
+    zero = priced[0.0]  # contact ignored: 0.05 wins at least as often against every opponent
+    assert [r["ego_alpha"] for r in zero["answers"]] == [0.05, 0.05] and zero["headroom"] == pytest.approx(0.0)
     assert "Contact priced at 1 win(s)" in markdown_table(results)
 
 

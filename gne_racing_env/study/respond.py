@@ -28,6 +28,9 @@ From the map (:func:`summarize`):
   ``win - price * contact``, the oracle plays the best-scoring ego alpha against each opponent
   alpha, the fixed choice is the best-scoring single alpha, any contact rate allowed (ties: the
   first, most aggressive, alpha of the grid). Price 1: a contact costs as much as a win gains.
+  Choosing the answers and the fixed alpha on the same starts that score them favours the
+  oracle (the best of several noisy cells), so it is also **cross-validated**: chosen on the
+  even-numbered starts and scored on the odd ones, and the other way round (``headroom_cv``).
 """
 from __future__ import annotations
 
@@ -49,8 +52,8 @@ from .race import SCENARIOS, run_race
 from .runner import run_jobs
 from .stats import outcome_rates
 
-#: Prices of a contact, in wins, of the priced headroom (module docstring).
-CONTACT_PRICES = (1.0, 2.0)
+#: Prices of a contact, in wins, of the priced headroom (module docstring; 0: contact ignored).
+CONTACT_PRICES = (0.0, 1.0, 2.0)
 #: The default grid: 7 log-spaced alphas over [0.02, 50] with 1 (normalized) in the middle.
 DEFAULT_ALPHAS = tuple(float(a) for a in np.round(np.logspace(np.log10(0.02), np.log10(50), 7), 4))
 
@@ -162,16 +165,32 @@ def _priced_headroom(wins: np.ndarray, contacts: np.ndarray, egos, opps, price: 
     """The headroom when a race scores ``win - price * contact`` (module docstring); ``wins`` and
     ``contacts`` are ``(starts, ego alphas, opponent alphas)`` arrays of 0/1."""
     score = wins - price * contacts
-    answers = score.mean(axis=0).argmax(axis=0)  # per opponent alpha: the best-scoring ego alpha
-    fixed = int(score.mean(axis=(0, 2)).argmax())
-    oracle = np.mean([score[:, i, j] for j, i in enumerate(answers)], axis=0)
-    diff = oracle - score[:, fixed, :].mean(axis=1)
+    answers, fixed = _choices(score)
+    diff = _oracle_minus_fixed(score, answers, fixed)
+    even = np.arange(len(score)) % 2 == 0
+    folds = [_oracle_minus_fixed(score[test], *_choices(score[pick]))
+             for pick, test in ((even, ~even), (~even, even)) if pick.any() and test.any()]
+    held_out = np.concatenate(folds) if folds else np.zeros(0)  # one start: no fold
+    oracle = diff + score[:, fixed, :].mean(axis=1)
     return {"price": price, "answers": [{"opponent_alpha": b, "ego_alpha": egos[i]} for b, i in zip(opps, answers)],
             "oracle_score": float(oracle.mean()),
             "oracle_contact_rate": float(np.mean([contacts[:, i, j] for j, i in enumerate(answers)])),
             "best_fixed_alpha": egos[fixed], "best_fixed_score": float(score[:, fixed, :].mean()),
             "best_fixed_contact_rate": float(contacts[:, fixed, :].mean()),
-            "headroom": float(diff.mean()), "headroom_ci95": _mean_ci95(diff)}
+            "headroom": float(diff.mean()), "headroom_ci95": _mean_ci95(diff),
+            "headroom_cv": float(held_out.mean()) if held_out.size else float("nan"),
+            "headroom_cv_ci95": _mean_ci95(held_out) if held_out.size else [float("nan")] * 2}
+
+
+def _choices(score: np.ndarray) -> tuple[np.ndarray, int]:
+    """Per opponent alpha the best-scoring ego alpha (index), and the best-scoring single one."""
+    return score.mean(axis=0).argmax(axis=0), int(score.mean(axis=(0, 2)).argmax())
+
+
+def _oracle_minus_fixed(score: np.ndarray, answers: np.ndarray, fixed: int) -> np.ndarray:
+    """Per start: the mean score of ``answers`` (one per opponent alpha) minus that of ``fixed``."""
+    oracle = np.mean([score[:, i, j] for j, i in enumerate(answers)], axis=0)
+    return oracle - score[:, fixed, :].mean(axis=1)
 
 
 def markdown_table(results: dict) -> str:
@@ -199,7 +218,8 @@ def markdown_table(results: dict) -> str:
                      + f"; contact {100 * p['oracle_contact_rate']:.1f}%) vs best fixed alpha {p['best_fixed_alpha']:g} "
                      f"{100 * p['best_fixed_score']:.1f} (contact {100 * p['best_fixed_contact_rate']:.1f}%): "
                      f"{100 * p['headroom']:+.1f} points [{100 * p['headroom_ci95'][0]:+.1f}, "
-                     f"{100 * p['headroom_ci95'][1]:+.1f}]")
+                     f"{100 * p['headroom_ci95'][1]:+.1f}]; cross-validated {100 * p['headroom_cv']:+.1f} "
+                     f"[{100 * p['headroom_cv_ci95'][0]:+.1f}, {100 * p['headroom_cv_ci95'][1]:+.1f}]")
     return "\n".join(lines) + "\n"
 
 
