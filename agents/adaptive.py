@@ -13,7 +13,8 @@ and re-sets its own alpha before it plans (rebuilding nothing):
   predicts the other's plan (an aggressive opponent is yielded to, a yielding one pressed).
 
 - or, given ``best_response`` (pairs ``(opponent alpha, ego alpha)``, e.g. the best response
-  of an alpha response map, :func:`load_best_response`), that response at ``alpha_hat``:
+  of an alpha response map or its answers with contact priced, :func:`load_best_response`), that
+  response at ``alpha_hat``:
   piecewise linear in ``log alpha`` between the pairs, constant beyond the end ones, then
   clipped to ``alpha_bounds``.
 
@@ -125,11 +126,21 @@ def _log_table(pairs: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.nda
     return np.log(table[:, 0]), np.log(table[:, 1])
 
 
-def load_best_response(path: str | Path) -> list[tuple[float, float]]:
+def load_best_response(path: str | Path, price: float | None = None) -> list[tuple[float, float]]:
     """The best response ``[(opponent_alpha, ego_alpha), ...]`` of a response map's
-    ``results.json`` (``gne-race respond``), for :class:`AdaptiveGNEAgent`'s ``best_response``."""
+    ``results.json`` (``gne-race respond``), for :class:`AdaptiveGNEAgent`'s ``best_response``:
+    the map's ``best_response`` (most wins within the normalized pair's contact rate), or with
+    ``price`` the answers of its priced headroom at that contact price (in wins, e.g. ``1.0``:
+    the best mean ``win - price * contact``)."""
     try:
-        rows = json.loads(Path(path).read_text())["best_response"]
+        results = json.loads(Path(path).read_text())
+        if price is None:
+            rows = results["best_response"]
+        else:
+            priced = {float(p["price"]): p["answers"] for p in results["priced_headroom"]}
+            if float(price) not in priced:
+                raise KeyError(f"price {price:g} (the map has {', '.join(f'{k:g}' for k in priced)})")
+            rows = priced[float(price)]
         return [(float(r["opponent_alpha"]), float(r["ego_alpha"])) for r in rows]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"no response map's best response in {path}: {exc}") from None

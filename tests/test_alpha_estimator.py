@@ -194,3 +194,9 @@ def test_the_adaptive_agent_answers_with_a_given_best_response(game):
             AdaptiveGNEAgent("car_0", "car_1", game=game, best_response=bad, estimator_options={"grid_size": 5})
     with pytest.raises(ValueError, match="no response map"):
         load_best_response(pilot.parent / "missing.json")
+    corner = pilot.parent.parent / "respond_corner_200" / "results.json"
+    assert load_best_response(corner, price=1.0) == [(a, 0.02) for a, _ in load_best_response(corner)]
+    with pytest.raises(ValueError, match="price 3"):
+        load_best_response(corner, price=3.0)
+    with pytest.raises(ValueError, match="no response map"):
+        load_best_response(pilot, price=1.0)              # the pilot's map predates the priced headroom
