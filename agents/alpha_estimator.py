@@ -288,7 +288,9 @@ class AlphaEstimator:
     def _predict(self, prev: dict[str, np.ndarray], reference) -> np.ndarray:
         """Every grid point's input ``(K, 2)`` at the previous states (module docstring)."""
         pilot = self.replicas[0]
-        planned = pilot.start_status(prev) == "ok"
+        # the opponent plans from these states (not off track, no contact): only needed with a
+        # reference or for continuation
+        planned = (reference is not None or self.continuation) and pilot.start_status(prev) == "ok"
         if reference is not None and planned:  # (else the opponent brakes: the replicas say so, unsolved)
             self._check_reference(reference, pilot.project(prev))
             if np.max(reference.solution.sigma, initial=0.0) <= SIGMA_INACTIVE:
