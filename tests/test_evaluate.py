@@ -1,10 +1,13 @@
 """gne-race evaluate: held-out cases, the summary arithmetic, the hindsight oracles, paired tests, the CLI."""
 import json
+import math
+from pathlib import Path
 
 import gymnasium
 import numpy as np
 import pytest
 
+from agents.adaptive import load_best_response
 from gne_racing_env.cli import main
 from gne_racing_env.study.evaluate import (EvalConfig, best_alpha, fixed_name, markdown_table, paired_test,
                                            run_evaluation, sample_cases, summarize)
@@ -109,6 +112,41 @@ def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):
     with pytest.raises(SystemExit) as bad_workers:  # argparse: "argument --workers: must be a positive integer"
         main(["evaluate", "--model", str(model_path), "--workers", "0", "--out", str(tmp_path)])
     assert bad_workers.value.code == 2
+
+
+def test_priced_scores_by_hand(model_path):
+    config = EvalConfig(model=str(model_path), strategies=("meta",), alphas=(0.1, 10.0), price=2.0)
+    # blind: 0.1 scores +1, -1 (2 wins, 1 crash: mean 0), 10 scores 0, 0; yielding: 0.1 scores -2, +1
+    # (mean -0.5), 10 scores +1, 0 (mean +0.5); meta +1, 0, +1, -2
+    rows = [("blind", _race(True), _race(True), _race(False)),
+            ("blind", _race(False), _race(True, True), _race(False)),
+            ("yielding", _race(True), _race(False, True), _race(True)),
+            ("yielding", _race(False, True), _race(True), _race(False))]
+    records = [{"index": i, "opponent": {"kind": kind}, "meta": {**meta, "alphas": [1.0]}, "alpha=0.1": low,
+                "alpha=10": high} for i, (kind, meta, low, high) in enumerate(rows)]
+    priced = summarize(config, records)["priced"]
+    assert priced["price"] == 2.0 and priced["best_fixed_alpha"] == {"yielding": 10.0, "blind": 0.1}
+    assert priced["best_single_alpha"] == "alpha=10"  # +0.25 against 0.1's -0.25
+    scores = priced["scores"]
+    assert scores["alpha=0.1"]["score"] == pytest.approx(-0.25) and scores["meta"]["score"] == pytest.approx(0.0)
+    assert scores["best_priced"]["score"] == pytest.approx(0.25)  # +1, -1 with 0.1, +1, 0 with 10
+    assert scores["meta"]["minus_best_single"] == pytest.approx(-0.25)
+    assert scores["alpha=10"]["minus_best_single_ci95"] == [0.0, 0.0]
+    assert records[2]["best_priced"] is records[2]["alpha=10"]
+    assert "Score per race, win - 2 x contact" in markdown_table(summarize(config, records))
+
+
+def test_best_response_config(model_path):
+    answers = Path(__file__).parent.parent / "docs" / "respond_paper_mc_200" / "results.json"
+    config = EvalConfig(model="/nonexistent.zip", strategies=("adaptive",), best_response=answers, price=1.0)
+    assert config.answers() == load_best_response(answers, price=1.0) and config.best_response == str(answers)
+    assert EvalConfig(model="/nonexistent.zip", strategies=("adaptive",)).answers() is None
+    for kwargs, match in (({"best_response": answers}, "adaptive strategy"),
+                          ({"strategies": ("adaptive",), "best_response": answers, "price": 0.5}, "price 0.5"),
+                          ({"strategies": ("adaptive",), "price": -1.0}, "contact price"),
+                          ({"strategies": ("adaptive",), "price": math.nan}, "contact price")):
+        with pytest.raises(ValueError, match=match):
+            EvalConfig(model="/nonexistent.zip", **{"strategies": (), **kwargs})
 
 
 def test_oracle_breaks_win_ties_by_mean_gap(model_path):

@@ -29,6 +29,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=positive_int, default=RACE_STEPS, help="race steps of 0.1 s")
     parser.add_argument("--k", type=positive_int, default=None,
                         help="race steps per meta policy decision (None: as the policy was trained)")
+    parser.add_argument("--best-response", type=Path, default=None,
+                        help="a response map's results.json (gne-race respond): the adaptive ego answers with "
+                             "its best response (at --price when given) instead of its default rule")
+    parser.add_argument("--price", type=float, default=None,
+                        help="wins a contact costs: also score every race win - price * contact, and pick "
+                             "--best-response's answers at this price")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
@@ -38,7 +44,7 @@ def _run(args: argparse.Namespace) -> int:
     strategies = tuple(name.strip() for name in args.strategies.split(",") if name.strip())
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
                         strategies=strategies, alphas=tuple(args.alphas), scenario=args.scenario, steps=args.steps,
-                        k=args.k)
+                        k=args.k, best_response=args.best_response, price=args.price)
     check_output_dir(args.out)
     results = run_evaluation(config, args.out, workers=args.workers, backend=args.backend)
     print(markdown_table(results))

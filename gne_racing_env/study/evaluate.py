@@ -12,8 +12,10 @@ factor over the opponent's (``< 1`` aggressive, ``1`` normalized, ``> 1`` yieldi
 
 - ``meta`` (optional): :class:`agents.MetaAlphaAgent` with the trained policy (re-picks alpha
   every ``k`` steps);
-- ``adaptive`` (optional): :class:`agents.AdaptiveGNEAgent` with its default rule (re-sets
-  alpha every step from its :class:`~agents.AlphaEstimator`'s estimate of the opponent's);
+- ``adaptive`` (optional): :class:`agents.AdaptiveGNEAgent` (re-sets alpha every step from its
+  :class:`~agents.AlphaEstimator`'s estimate of the opponent's) with its default rule, or with
+  ``EvalConfig.best_response`` (a response map's ``results.json``) that map's answers: its best
+  response, or with ``EvalConfig.price`` its answers at that contact price;
 - ``alpha=<a>``: the GNE-MPC ego with fixed ``a`` for each of ``EvalConfig.alphas`` (always);
 - ``best_fixed``: for each opponent type, the fixed alpha with the most wins on that type
   (ties: the larger mean final gap), chosen in hindsight on these very races (an oracle the
@@ -26,6 +28,11 @@ Paired tests (exact McNemar on the wins of the same cases): every strategy again
 single alpha** -- the one fixed alpha with the most wins over all races (ties: the larger mean
 final gap), chosen in hindsight on these very races, which flatters it -- and, when ``meta`` is
 raced, every strategy against ``meta`` (``adaptive`` vs ``meta`` among them).
+
+With a contact price ``p`` (``EvalConfig.price``, in wins) every race also scores ``win - p * crash``
+(``crash``: contact or leaving the track), and ``priced`` holds each strategy's mean score with its
+95% interval and its paired difference against the best-scoring fixed alpha (chosen in hindsight),
+plus ``best_priced``: per opponent type the best-scoring fixed alpha, in hindsight.
 
 Outputs (:func:`run_evaluation`): ``results.json`` with ``strategies.NAME.overall`` and
 ``strategies.NAME.by_opponent.TYPE`` (wins, win rate with a 95% Wilson interval, crash rate
@@ -47,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import EGO, OPPONENT, AdaptiveGNEAgent, GNEMPCAgent, MetaAlphaAgent
+from agents.adaptive import load_best_response
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS, policy_k
 from agents.opponents import ALL_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
 
@@ -56,7 +64,7 @@ from ..racing.vehicle import DT
 from .plots import plot_alphas_over_time, plot_win_rates
 from .race import SCENARIOS, make_race_env, run_race
 from .runner import run_jobs
-from .stats import mcnemar_exact, outcome_rates
+from .stats import mcnemar_exact, mean_ci95, outcome_rates
 
 #: Strategies whose ego picks its own alpha while it races (raced besides the fixed alphas).
 STRATEGIES = ("meta", "adaptive")
@@ -70,7 +78,10 @@ class EvalConfig:
     (seed ``seed``), races of ``steps`` steps of 0.1 s, raced by ``strategies`` (a subset of
     :data:`STRATEGIES`, in order; empty: the fixed alphas only) and by every fixed alpha of
     ``alphas``. ``model`` is the ``meta`` policy (needed only when ``meta`` is raced), ``k`` its
-    steps per decision (default: the policy's own, :func:`agents.meta_alpha.policy_k`)."""
+    steps per decision (default: the policy's own, :func:`agents.meta_alpha.policy_k`).
+    ``best_response`` (a response map's ``results.json``, only with ``adaptive``) gives the adaptive
+    ego that map's answers (at contact price ``price`` when given); ``price`` (wins per contact,
+    >= 0) also adds the priced scores to the results."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
@@ -82,6 +93,8 @@ class EvalConfig:
     track: str = "L"
     steps: int = RACE_STEPS
     k: int | None = None
+    best_response: str | None = None
+    price: float | None = None
 
     def __post_init__(self):
         if self.k is None:
@@ -107,6 +120,17 @@ class EvalConfig:
             raise ValueError(f"no trained alpha policy at {self.model}")
         parse_population(self.population)
         make_track(self.track)
+        if self.price is not None and not (math.isfinite(self.price) and self.price >= 0):
+            raise ValueError(f"the contact price must be a finite number of wins >= 0, got {self.price!r}")
+        if self.best_response is not None:
+            if "adaptive" not in self.strategies:
+                raise ValueError("best_response is the adaptive strategy's: race adaptive or drop it")
+            object.__setattr__(self, "best_response", str(self.best_response))
+            self.answers()
+
+    def answers(self) -> list[tuple[float, float]] | None:
+        """The adaptive ego's ``(opponent alpha, ego alpha)`` answers (``None``: its default rule)."""
+        return None if self.best_response is None else load_best_response(self.best_response, self.price)
 
     @property
     def v_max(self) -> tuple[float, float] | None:
@@ -174,7 +198,8 @@ class Evaluator:
         track, params, game = self.env.track, self.env.params, self.fixed.game
         if name == "adaptive":
             return AdaptiveGNEAgent(EGO, OPPONENT, track=track, vehicle_params=params, game=game,
-                                    time_limit=math.inf, estimator_options={"time_limit": math.inf})
+                                    best_response=self.config.answers(), time_limit=math.inf,
+                                    estimator_options={"time_limit": math.inf})
         import torch  # the policy's (rl extra); one thread: a worker forked after torch started
         # its thread pool would otherwise deadlock, and the policy's MLP is tiny
 
@@ -229,12 +254,37 @@ def summarize(config: EvalConfig, records: list[dict]) -> dict:
         references["meta"] = "meta"
     paired = {f"paired_vs_{key}": {name: paired_test(records, name, ref) for name in names if name != ref}
               for key, ref in references.items()}
+    priced = {} if config.price is None else {"priced": priced_scores(config, records, by_type)}
     geometric = {name: {t: float(np.exp(np.mean([np.log(a) for r in rows for a in r[name]["alphas"]])))
                         for t, rows in by_type.items()} for name in config.strategies}
     return {"config": {**asdict(config), "strategies": list(config.strategies), "alphas": list(config.alphas),
                        "v_max": None if config.v_max is None else list(config.v_max)},
             "races": len(records), "opponent_types": types, "best_fixed_alpha": best, "best_single_alpha": single,
-            "geometric_mean_alpha": geometric, "strategies": strategies, **paired, "records": records}
+            "geometric_mean_alpha": geometric, "strategies": strategies, **paired, **priced, "records": records}
+
+
+def priced_scores(config: EvalConfig, records: list[dict], by_type: dict[str, list[dict]]) -> dict:
+    """Scores ``win - price * crash`` (module docstring); adds ``best_priced`` to every record."""
+    price = config.price
+
+    def score(name: str, rows: list[dict]) -> np.ndarray:
+        return np.array([float(r[name]["win"]) - price * float(r[name]["crash"]) for r in rows])
+
+    def best(rows: list[dict]) -> float:
+        return max(config.alphas, key=lambda a: score(fixed_name(a), rows).mean())
+
+    per_type = {t: best(rows) for t, rows in by_type.items()}
+    for r in records:
+        r["best_priced"] = r[fixed_name(per_type[r["opponent"]["kind"]])]
+    single = fixed_name(best(records))
+    reference = score(single, records)
+    scores = {}
+    for name in config.raced + ["best_fixed", "best_priced"]:
+        own = score(name, records)
+        scores[name] = {"score": float(own.mean()), "score_ci95": mean_ci95(own),
+                        "minus_best_single": float((own - reference).mean()),
+                        "minus_best_single_ci95": mean_ci95(own - reference)}
+    return {"price": price, "best_single_alpha": single, "best_fixed_alpha": per_type, "scores": scores}
 
 
 def _p_value(test: dict | None) -> str:
@@ -267,6 +317,16 @@ def markdown_table(results: dict) -> str:
               "| ego strategy | " + " | ".join(types) + " |", "|---|" + "---|" * len(types)]
     for name, s in results["strategies"].items():
         lines.append(f"| {name} | " + " | ".join(f"{s['by_opponent'][t]['win_rate']:.0%}" for t in types) + " |")
+    if "priced" in results:
+        p = results["priced"]
+        lines += ["", f"Score per race, win - {p['price']:g} x contact (best_priced: the best-scoring fixed alpha per "
+                  "type in hindsight: " + ", ".join(f"{t} {a:g}" for t, a in p["best_fixed_alpha"].items()) + ")", "",
+                  f"| ego strategy | score | 95% CI | minus {p['best_single_alpha']} (paired) | 95% CI |",
+                  "|---|---|---|---|---|"]
+        for name, s in p["scores"].items():
+            lines.append(f"| {name} | {s['score']:+.3f} | [{s['score_ci95'][0]:+.3f}, {s['score_ci95'][1]:+.3f}] | "
+                         f"{s['minus_best_single']:+.3f} | [{s['minus_best_single_ci95'][0]:+.3f}, "
+                         f"{s['minus_best_single_ci95'][1]:+.3f}] |")
     for name, alphas in results["geometric_mean_alpha"].items():
         lines += ["", f"Geometric-mean alpha of {name} per opponent type: "
                   + ", ".join(f"{t} {a:.3g}" for t, a in alphas.items())]

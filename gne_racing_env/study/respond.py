@@ -50,7 +50,7 @@ from ..racing.track import make_track
 from .plots import plot_response_map
 from .race import SCENARIOS, run_race
 from .runner import run_jobs
-from .stats import outcome_rates
+from .stats import mean_ci95, outcome_rates
 
 #: Prices of a contact, in wins, of the priced headroom (module docstring; 0: contact ignored).
 CONTACT_PRICES = (0.0, 1.0, 2.0)
@@ -143,7 +143,7 @@ def summarize(config: RespondConfig, records: list[dict]) -> dict:
     diff = oracle_per_start - wins[:, fixed, :].mean(axis=1)
     headroom = {"oracle_win_rate": float(oracle_per_start.mean()), "best_fixed_alpha": egos[fixed],
                 "best_fixed_win_rate": float(wins[:, fixed, :].mean()), "headroom": float(diff.mean()),
-                "headroom_ci95": _mean_ci95(diff)}
+                "headroom_ci95": mean_ci95(diff)}
     contacts = np.array([[[r["cells"][cell_name(a, b)]["crash"] for b in opps] for a in egos] for r in records],
                         dtype=float)
     return {"config": {**asdict(config), "ego_alphas": list(egos), "opponent_alphas": list(opps)},
@@ -153,12 +153,6 @@ def summarize(config: RespondConfig, records: list[dict]) -> dict:
             "headroom": headroom, "priced_headroom": [_priced_headroom(wins, contacts, egos, opps, price)
                                                       for price in CONTACT_PRICES],
             "records": records}
-
-
-def _mean_ci95(diff: np.ndarray) -> list[float]:
-    """95% interval of the mean of per-start paired differences (normal approximation)."""
-    half = 1.96 * diff.std(ddof=1) / math.sqrt(diff.size) if diff.size > 1 else float("nan")
-    return [float(diff.mean() - half), float(diff.mean() + half)]
 
 
 def _priced_headroom(wins: np.ndarray, contacts: np.ndarray, egos, opps, price: float) -> dict:
@@ -177,9 +171,9 @@ def _priced_headroom(wins: np.ndarray, contacts: np.ndarray, egos, opps, price: 
             "oracle_contact_rate": float(np.mean([contacts[:, i, j] for j, i in enumerate(answers)])),
             "best_fixed_alpha": egos[fixed], "best_fixed_score": float(score[:, fixed, :].mean()),
             "best_fixed_contact_rate": float(contacts[:, fixed, :].mean()),
-            "headroom": float(diff.mean()), "headroom_ci95": _mean_ci95(diff),
+            "headroom": float(diff.mean()), "headroom_ci95": mean_ci95(diff),
             "headroom_cv": float(held_out.mean()) if held_out.size else float("nan"),
-            "headroom_cv_ci95": _mean_ci95(held_out) if held_out.size else [float("nan")] * 2}
+            "headroom_cv_ci95": mean_ci95(held_out) if held_out.size else [float("nan")] * 2}
 
 
 def _choices(score: np.ndarray) -> tuple[np.ndarray, int]:

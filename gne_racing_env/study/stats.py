@@ -6,6 +6,7 @@ Both come from ``scipy.stats`` rather than hand-written formulas.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,3 +67,11 @@ def outcome_rates(rows: list[dict]) -> dict:
             "crash_rate": crashes / n if n else nan, "crash_ci95": list(wilson_interval(crashes, n)),
             "offtrack_rate": float(np.mean([r["offtrack"] for r in rows])) if n else nan,
             "mean_final_gap": float(np.mean([r["final_gap"] for r in rows])) if n else nan}
+
+
+def mean_ci95(values) -> list[float]:
+    """95% interval of the mean of ``values`` (e.g. per-start paired differences; normal
+    approximation); NaN bounds for fewer than two values."""
+    values = np.asarray(values, dtype=float)
+    half = 1.96 * values.std(ddof=1) / math.sqrt(values.size) if values.size > 1 else float("nan")
+    return [float(values.mean() - half), float(values.mean() + half)]
