@@ -200,3 +200,38 @@ def test_the_adaptive_agent_answers_with_a_given_best_response(game):
         load_best_response(corner, price=3.0)
     with pytest.raises(ValueError, match="no response map"):
         load_best_response(pilot, price=1.0)              # the pilot's map predates the priced headroom
+
+
+def test_refilter_reproduces_the_filter_from_recorded_predictions(game):
+    """benchmarks/alpha_id_refilter.py reruns the filter on recorded predictions: with the recording
+    estimator's own noise model it gives the same estimates, bit for bit."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
+    from alpha_id_refilter import refilter
+
+    env = parallel_env(track="L", n_cars=2)
+    ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
+    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, min_weight=0.0)
+    env.reset(options={"initial_states": CLOSE})
+    est.reset()
+    est.update(env.states)
+    states, predictions, interacting, alphas = [[env.states["car_0"], env.states["car_1"]]], [], [], []
+    for _ in range(4):
+        now = env.states
+        env.step({"car_0": ego.act(now), "car_1": opponent.act(now)})
+        est.update(env.states)
+        states.append([env.states["car_0"], env.states["car_1"]])
+        predictions.append(est.last_predictions.copy())
+        interacting.append(not est.last_gated)
+        alphas.append((est.alpha, est.interval(0.9)))
+    recorded = {"states": np.array(states), "predictions": np.array(predictions),
+                "interacting": np.array(interacting), "truth": np.full(4, GRID[1])}
+    again = AlphaEstimator("car_0", "car_1", game=game, grid_size=5)
+    trace = refilter(again, recorded)
+    assert [(t[1], (t[2], t[3])) for t in trace] == alphas and all(interacting)
+    assert again.solves == 0  # the predictions were the recorded ones
+    sharper = refilter(AlphaEstimator("car_0", "car_1", game=game, grid_size=5, input_noise=(0.05, 0.001)), recorded)
+    assert sharper[-1][3] / sharper[-1][2] < trace[-1][3] / trace[-1][2]  # less input noise: a narrower interval
