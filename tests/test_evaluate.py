@@ -234,3 +234,21 @@ def test_cli_bad_input_is_one_line(argv, text, capsys, tmp_path):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert text in err[-1] and err[-1].startswith("gne-race evaluate: error: ")
+
+
+def test_return_variance_by_hand():
+    from train.return_variance import race_return, report, returns
+
+    race = {"final_gap": 0.5, "initial_gap": -1.0, "win": True, "crash": False}
+    assert race_return(race, 2.0) == pytest.approx(2.5)  # 0.5 + 1.0 + 1
+    assert race_return({**race, "win": False, "crash": True}, 2.0) == pytest.approx(-1.5)  # 1.5 - 1 - 2
+    # two alphas whose returns are the same up to a constant: pairing removes all the variance
+    recs = [{"alpha=1": {**race, "final_gap": g}, "alpha=5": {**race, "final_gap": g - 0.3}} for g in (0.0, 1.0, 2.0)]
+    results = {"config": {"alphas": [1.0, 5.0]}, "records": recs}
+    names, R = returns(results, 2.0)
+    assert names == ["alpha=1", "alpha=5"] and R[:, 0] - R[:, 1] == pytest.approx([0.3] * 3)
+    text = report(results, 2.0, ["alpha=1"])
+    assert f"| alpha=5 | {np.var([0.0, 1.0, 2.0]):.2f} | 0.00, +1.00 |" in text
+    assert "explained by the start: 1.00" in text
+    with pytest.raises(ValueError, match="not a fixed alpha"):
+        report(results, 2.0, ["alpha=3"])
