@@ -162,6 +162,18 @@ def test_the_adaptive_agent_is_an_agent_kind_of_the_races():
     result = run_race(env, {"car_0": agent, "car_1": opponent}, FAR, steps=3)
     assert result.steps == 3 and result.failures["car_0"] == 0 and len(agent.history) == 3
     assert all(h["alpha"] == 1.0 and not h["informative"] for h in agent.history)   # apart: nothing learned
+    answering = make_agent("adaptive", "car_0", env.track, 0.05, env.params, best_response=[(0.1, 20.0), (10.0, 0.05)])
+    assert answering.best_response is not None and agent.best_response is None
+
+
+def test_the_race_command_checks_best_response_arguments(tmp_path):
+    from gne_racing_env.cli import main
+    from pathlib import Path
+    answers = str(Path(__file__).resolve().parents[1] / "docs" / "respond_paper_mc_200" / "results.json")
+    common = ["race", "--steps", "1", "--no-gif"]
+    assert main(common + ["--best-response", answers]) == 2                  # the ego is not adaptive
+    assert main(common + ["--ego-agent", "adaptive", "--price", "1"]) == 2   # a price without a map
+    assert main(common + ["--ego-agent", "adaptive", "--best-response", answers, "--price", "0.5"]) == 2
 
 
 def _believe(agent, k):

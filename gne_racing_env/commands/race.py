@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
+from agents.adaptive import load_best_response
 
 from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
@@ -38,18 +39,26 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
     parser.add_argument("--opponent-alpha", type=positive_float, default=1.0, help="opponent alpha")
     parser.add_argument("--ego-agent", choices=AGENT_KINDS, default="gne", help="ego agent type")
     parser.add_argument("--opponent-agent", choices=AGENT_KINDS, default="gne", help="opponent agent type")
+    parser.add_argument("--best-response", type=Path, default=None,
+                        help="a response map's results.json (gne-race respond): an adaptive agent answers with "
+                             "its best response (at --price when given) instead of its default rule")
+    parser.add_argument("--price", type=float, default=None,
+                        help="with --best-response: the map's answers at this contact price (wins)")
     parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
                         help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
                              "opponent (GNE-MPC only)")
 
 
 def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None,
-                   cars: int = 2) -> int:
+                   cars: int = 2, best_response=None) -> int:
     """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``;
     ``cars``: 2, or 3-4 GNE-MPC cars (every car after ``car_0`` plays ``opponent``), from
-    :func:`~gne_racing_env.racing.scenarios.sample_paper_mc_cars`."""
+    :func:`~gne_racing_env.racing.scenarios.sample_paper_mc_cars`; ``best_response``: the
+    ``(opponent alpha, own alpha)`` answers of an ``adaptive`` agent (``None``: its default rule)."""
     if cars > 2 and (ego[0], opponent[0]) != ("gne", "gne"):
         raise ValueError(f"--cars {cars} races GNE-MPC agents only (--ego-agent gne --opponent-agent gne)")
+    if best_response is not None and "adaptive" not in (ego[0], opponent[0]):
+        raise ValueError("--best-response is an adaptive agent's: use --ego-agent adaptive (or --opponent-agent)")
     if gif is not None:
         check_output_file(gif, "--gif")
     env = parallel_env(track=make_track(track), n_cars=cars, v_max=PAPER_MC_V_MAX + (EXTRA_V_MAX,) * (cars - 2),
@@ -57,7 +66,7 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     rng = np.random.default_rng(seed)
     if cars == 2:
         start = sample_paper_mc(env.track, rng, open_track_start_range(env.track))
-        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps)
+        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps, best_response)
                   for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
     else:
         start = sample_paper_mc_cars(env.track, rng, cars)
@@ -107,8 +116,11 @@ def _played(spec: tuple, agent) -> str:
 
 
 def _run_race(args: argparse.Namespace) -> int:
+    if args.price is not None and args.best_response is None:
+        raise ValueError("--price picks --best-response's answers: give --best-response too")
+    answers = None if args.best_response is None else load_best_response(args.best_response, args.price)
     return race_from_args(args.track, (args.ego_agent, args.ego_alpha), (args.opponent_agent, args.opponent_alpha),
-                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars)
+                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars, answers)
 
 
 def _run_demo(args: argparse.Namespace) -> int:

@@ -155,13 +155,15 @@ def _counters(agent) -> tuple[int, int, list[float]]:
 AGENT_KINDS = ("gne", "blind", "ibr", "meta", "rl", "adaptive")
 
 
-def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20):
+def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20,
+               best_response=None):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
     ``ibr`` (iterated best response), ``meta`` (GNE-MPC whose alpha comes from the shipped
     policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told),
     ``rl`` (the shipped learned driver, :data:`agents.rl_driver.DEFAULT_DRIVER`) or ``adaptive``
-    (:class:`agents.AdaptiveGNEAgent`: its alpha answers its estimate of the other car's). The
-    baselines, ``meta``, ``rl`` and ``adaptive`` ignore ``alpha``."""
+    (:class:`agents.AdaptiveGNEAgent`: its alpha answers its estimate of the other car's, by its
+    default rule or by ``best_response``, ``(opponent alpha, own alpha)`` pairs). The baselines,
+    ``meta``, ``rl`` and ``adaptive`` ignore ``alpha``."""
     if kind == "meta":
         other = OPPONENT if agent_id == EGO else EGO
         return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,
@@ -171,7 +173,7 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
         return RLDriverAgent(agent_id=agent_id, track=track, vehicle_params=vehicle_params)
     if kind == "adaptive":
         return AdaptiveGNEAgent(agent_id, OPPONENT if agent_id == EGO else EGO, track=track,
-                                vehicle_params=vehicle_params)
+                                vehicle_params=vehicle_params, best_response=best_response)
     if kind == "gne":
         return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)
     if kind == "blind":
