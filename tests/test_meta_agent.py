@@ -109,8 +109,26 @@ def test_untrained_policy_plays_the_initial_alpha(envs):
             set_initial_alpha(model, bad)
 
 
+def test_imitation_starts_the_policy_at_the_adaptive_rule(envs):
+    from stable_baselines3 import PPO
+
+    from train.train_alpha import V0_RANGES, imitate, rule_actions
+
+    answers = [(0.1, 5.0), (10.0, 0.05)]   # yield below 0.1, press above 10, log-linear between
+    probe = np.zeros((4, 19), dtype=np.float32)
+    probe[:, 16] = [np.log(0.02) / np.log(50), 0.0, np.log(20.0) / np.log(50), 0.0]
+    probe[:, 18] = [1, 1, 1, 0]
+    expected = [5.0, float(np.exp(np.interp(0.0, np.log([0.1, 10.0]), np.log([5.0, 0.05])))), 0.05, 1.0]
+    np.testing.assert_allclose([action_to_alpha(a) for a in rule_actions(probe, answers)], expected, rtol=1e-9)
+    model = PPO("MlpPolicy", envs["v1"], n_steps=8, batch_size=8, seed=0, device="cpu")
+    assert imitate(model, answers, seed=0) < 2e-3
+    probe[:, :16] = np.mean(V0_RANGES, axis=1)  # mid-range states
+    actions, _ = model.predict(probe, deterministic=True)
+    np.testing.assert_allclose(actions, rule_actions(probe, answers), atol=0.1)  # 0.1 in action: alpha x/ 1.5
+
+
 @pytest.mark.parametrize("bad", [{"initial_alpha": 100.0}, {"crash_penalty": -1.0}, {"crash_penalty": float("nan")},
-                                 {"env": "v2"}])
+                                 {"env": "v2"}, {"env": "v0", "imitate_answers": [(1.0, 1.0)]}])
 def test_train_rejects_bad_settings_before_starting(tmp_path, bad):
     from train.train_alpha import train
 

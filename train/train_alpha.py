@@ -25,8 +25,10 @@ import sys
 from pathlib import Path
 
 import gymnasium
+import numpy as np
 
-from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, RACE_STEPS, alpha_to_action
+from agents.adaptive import ALPHA_BOUNDS, load_best_response
+from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, LOG_ALPHA_SCALE, RACE_STEPS, alpha_to_action
 from agents.opponents import parse_population
 from gne_racing_env.study.alpha_select import DEFAULT_CRASH_PENALTY, crash_penalty_of
 from train.common import (build_callbacks, check_out, default_out, learn_and_save, run_training, say_rounding,
@@ -107,17 +109,64 @@ def set_initial_alpha(model, alpha: float) -> None:
         head.bias.fill_(alpha_to_action(check_initial_alpha(alpha)))
 
 
+#: Ranges of the v0 observation entries for :func:`imitate` (module ``alpha_select``'s layout):
+#: gap, e_y ego / opp, v ego, dv, e_psi ego / opp, three curvatures, acc / yield of the opponent
+#: and their averages, the current action, the time left.
+V0_RANGES = [(-4.0, 4.0), (-1.0, 1.0), (-1.0, 1.0), (0.0, 3.2), (-1.5, 1.5), (-0.6, 0.6), (-0.6, 0.6),
+             (-2.0, 2.0), (-2.0, 2.0), (-2.0, 2.0), (-4.0, 4.0), (-1.5, 1.5), (-4.0, 4.0), (-1.5, 1.5),
+             (-1.0, 1.0), (0.0, 1.0)]
+def rule_actions(obs: np.ndarray, answers) -> np.ndarray:
+    """The adaptive rule's action for v1 observations ``(n, 19)``: alpha 1 (action 0) until the
+    estimate is informative (``obs[:, 18]``), then the answers ``[(opponent alpha, ego alpha)]``
+    at ``alpha_hat`` (``obs[:, 16]``), log-linear between them, clipped to :data:`ALPHA_BOUNDS`;
+    as :meth:`agents.AdaptiveGNEAgent.choose_alpha`, without its "not a GNE agent" test (the
+    policy does not observe ``p_other``)."""
+    table = np.array(sorted(answers), dtype=float)
+    log_alpha_hat = obs[:, 16] * LOG_ALPHA_SCALE
+    answer = np.clip(np.exp(np.interp(log_alpha_hat, np.log(table[:, 0]), np.log(table[:, 1]))), *ALPHA_BOUNDS)
+    actions = np.array([alpha_to_action(a) for a in answer])
+    return np.where(obs[:, 18] > 0.5, actions, 0.0)[:, None]
+
+
+def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 0) -> float:
+    """Fit the policy's mean action to :func:`rule_actions` (behaviour cloning before PPO), on
+    ``samples`` synthetic v1 observations: v0 entries uniform over :data:`V0_RANGES`, log
+    alpha_hat uniform over [-1, 1], widths over [0, 1.8], informative 0 or 1. The v0 entries
+    vary so that the fit does not depend on them. Returns the final mean squared error
+    (action units)."""
+    import torch
+
+    rng = np.random.default_rng(seed)
+    low, high = np.array(V0_RANGES).T
+    obs = np.hstack([rng.uniform(low, high, (samples, len(V0_RANGES))), rng.uniform(-1.0, 1.0, (samples, 1)),
+                     rng.uniform(0.0, 1.8, (samples, 1)), rng.integers(0, 2, (samples, 1))]).astype(np.float32)
+    target = torch.as_tensor(rule_actions(obs, answers), dtype=torch.float32)
+    x = torch.as_tensor(obs)
+    policy = model.policy
+    params = [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
+    optimizer = torch.optim.Adam(params, lr=3e-3)
+    for _ in range(epochs):
+        latent, _ = policy.mlp_extractor(policy.extract_features(x, policy.pi_features_extractor))
+        loss = torch.mean((policy.action_net(latent) - target) ** 2)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return float(loss.detach())
+
+
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float | None = None,
-          env: str = "v1"):
+          env: str = "v1", imitate_answers=None):
     """Train on ``AlphaSelect-<env>`` and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
 
     ``steps`` is rounded up to whole PPO updates (``n_steps x n_envs``); ``out`` is checked
     first (:func:`train.common.check_out`: a model there is never overwritten).
     ``initial_alpha``: the untrained policy's alpha (:func:`set_initial_alpha`);
     ``crash_penalty``: the env's crash penalty (``None``: the version's default,
-    :data:`~gne_racing_env.study.alpha_select.DEFAULT_CRASH_PENALTY`)."""
+    :data:`~gne_racing_env.study.alpha_select.DEFAULT_CRASH_PENALTY`); ``imitate_answers``
+    (``v1`` only): start PPO from the adaptive rule with these ``(opponent alpha, ego alpha)``
+    answers instead of ``initial_alpha`` (:func:`imitate`)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -129,6 +178,8 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     parse_population(population)  # fail early on a bad name
     check_initial_alpha(initial_alpha)  # and on a bad alpha or penalty, before any subprocess starts
     crash_penalty = crash_penalty_of(env, crash_penalty)
+    if imitate_answers is not None and env != "v1":
+        raise ValueError("imitating the adaptive rule needs the estimate in the observation: use env v1")
     hyper = ppo_kwargs(n_envs, n_steps)
     total = whole_updates(steps, hyper["n_steps"] * n_envs)
     out = check_out(out, MODEL_NAME)
@@ -138,11 +189,14 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
     set_initial_alpha(model, initial_alpha)
+    imitation = None if imitate_answers is None else imitate(model, imitate_answers, seed=seed)
     model.set_logger(configure(str(out), ["csv"]))
     callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
     summary = {"env": f"AlphaSelect-{env}", "steps_requested": steps, "steps_planned": total, "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
-               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty}
+               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
+               "imitated": None if imitate_answers is None else [list(map(float, p)) for p in imitate_answers],
+               "imitation_mse": imitation}
     return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary, hyper)
 
 
@@ -168,17 +222,25 @@ def main(argv=None) -> int:
                         help="extra terminal penalty of a crash (None: the env's, v0 4, v1 10)")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per env (None: 1024 / n-envs, at least 32)")
     parser.add_argument("--minutes", type=float, default=None, help="stop (and save) after this wall time in minutes (None: no limit)")
+    parser.add_argument("--imitate", type=Path, default=None,
+                        help="a response map's results.json: start from the adaptive rule answering with its "
+                             "best response (at --price) instead of --initial-alpha (v1)")
+    parser.add_argument("--price", type=float, default=None, help="with --imitate: the map's answers at this "
+                                                                   "contact price (wins)")
     parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/alpha-<time>)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else default_out("alpha")
 
     def run():
+        if args.price is not None and args.imitate is None:
+            raise ValueError("--price picks --imitate's answers: give --imitate too")
+        answers = None if args.imitate is None else load_best_response(args.imitate, args.price)
         if args.steps >= 1 and args.n_envs >= 1:
             per_update = ppo_kwargs(args.n_envs, args.n_steps)["n_steps"] * args.n_envs
             say_rounding("train_alpha", args.steps, per_update, "decisions")
         return train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
                      args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
-                     crash_penalty=args.crash_penalty, env=args.env)
+                     crash_penalty=args.crash_penalty, env=args.env, imitate_answers=answers)
 
     return run_training("train_alpha", run, out, MODEL_NAME)
 
