@@ -23,27 +23,23 @@ import itertools
 
 import numpy as np
 
-from agents import EGO, OPPONENT, GNEMPCAgent, agent_game
+from agents import EGO, OPPONENT, agent_game
 from agents.alpha_estimator import AlphaEstimator
-from agents.opponents import Opponent, sample_opponent
+from agents.opponents import sample_opponent
 from gne_racing_env import parallel_env
 from gne_racing_env.commands.options import check_output_file
 from gne_racing_env.racing import PAPER_MC_V_MAX
 from gne_racing_env.study.runner import run_jobs
 
-from alpha_id_bench import STEPS, _kinds, score, table
+from alpha_id_bench import STEPS, BenchWorker, _kinds, score, table
 
 
-class RecordWorker:
-    """One process's env, agents and all-replica estimator; ``race(job)`` records one start."""
+class RecordWorker(BenchWorker):
+    """The bench's env and agents with an all-replica estimator; ``race(job)`` records one start."""
 
     def __init__(self, config: dict):
-        self.env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
-        game = agent_game(self.env.track, 2, self.env.params)
-        game.mcp.wait_compiled()
-        self.ego = GNEMPCAgent(EGO, alpha=1.0, game=game)
-        self.opponent = Opponent(OPPONENT, self.env.track, self.env.params, game=game)
-        self.estimator = AlphaEstimator(EGO, OPPONENT, game=game, min_weight=0.0)
+        super().__init__({"estimators": []})
+        self.estimator = AlphaEstimator(EGO, OPPONENT, game=self.ego.game, min_weight=0.0)
 
     def race(self, job) -> dict:
         """``job = (seed, {kind: OpponentSpec})``: per kind the states ``(T + 1, 2, 6)``, the grid
