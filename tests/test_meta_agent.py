@@ -128,7 +128,8 @@ def test_imitation_starts_the_policy_at_the_adaptive_rule(envs):
 
 
 @pytest.mark.parametrize("bad", [{"initial_alpha": 100.0}, {"crash_penalty": -1.0}, {"crash_penalty": float("nan")},
-                                 {"env": "v2"}, {"env": "v0", "imitate_answers": [(1.0, 1.0)]}])
+                                 {"env": "v2"}, {"env": "v0", "imitate_answers": [(1.0, 1.0)]},
+                                 {"resume": "/nonexistent.zip"}])
 def test_train_rejects_bad_settings_before_starting(tmp_path, bad):
     from train.train_alpha import train
 
@@ -157,6 +158,12 @@ def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=6)
     assert agent.model.observation_space.shape == (16,) and agent.observer.version == "v0"
     assert agent.k == summary["k"] == DECISION_STEPS  # read from the summary beside the model
+    _, more = train(steps=96, seed=0, out=tmp_path / "more", n_envs=1, race_steps=6, progress=False,
+                    subprocess=False, env="v0", resume=tmp_path / MODEL_NAME)
+    assert more["steps_before"] == 96 and more["steps_done"] == 192 and more["ppo"]["n_steps"] == 48
+    with pytest.raises(ValueError, match="cannot resume"):  # a v0 policy does not fit v1's observation
+        train(steps=96, seed=0, out=tmp_path / "v1", n_envs=1, race_steps=6, progress=False, subprocess=False,
+              resume=tmp_path / MODEL_NAME)
 
 
 def test_ppo_trains_v1_saves_reloads_replays_and_races(tmp_path, envs):

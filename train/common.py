@@ -97,7 +97,7 @@ def learn_and_save(model, venv, total: int, callbacks, path: Path, summary: dict
     ``steps_per_second`` -- to ``path.with_suffix(".json")``; return the completed summary."""
     start = time.monotonic()
     try:
-        model.learn(total_timesteps=total, callback=callbacks)
+        model.learn(total_timesteps=total, callback=callbacks, reset_num_timesteps=False)
     finally:
         venv.close()
     seconds = time.monotonic() - start

@@ -157,7 +157,7 @@ def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float | None = None,
-          env: str = "v1", imitate_answers=None):
+          env: str = "v1", imitate_answers=None, resume: Path | None = None):
     """Train on ``AlphaSelect-<env>`` and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
 
     ``steps`` is rounded up to whole PPO updates (``n_steps x n_envs``); ``out`` is checked
@@ -166,7 +166,8 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     ``crash_penalty``: the env's crash penalty (``None``: the version's default,
     :data:`~gne_racing_env.study.alpha_select.DEFAULT_CRASH_PENALTY`); ``imitate_answers``
     (``v1`` only): start PPO from the adaptive rule with these ``(opponent alpha, ego alpha)``
-    answers instead of ``initial_alpha`` (:func:`imitate`)."""
+    answers instead of ``initial_alpha`` (:func:`imitate`); ``resume``: continue training the
+    policy saved there (its PPO settings; the steps count on from its own) instead of a new one."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -180,23 +181,38 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     crash_penalty = crash_penalty_of(env, crash_penalty)
     if imitate_answers is not None and env != "v1":
         raise ValueError("imitating the adaptive rule needs the estimate in the observation: use env v1")
+    if resume is not None and imitate_answers is not None:
+        raise ValueError("resume continues a trained policy: do not imitate too")
+    if resume is not None and not Path(resume).is_file():
+        raise ValueError(f"no policy to resume at {resume}")
     hyper = ppo_kwargs(n_envs, n_steps)
-    total = whole_updates(steps, hyper["n_steps"] * n_envs)
     out = check_out(out, MODEL_NAME)
     torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
     thunks = [make_env(i, seed, population, k, race_steps, crash_penalty, env) for i in range(n_envs)]
     venv = SubprocVecEnv(thunks) if subprocess and n_envs > 1 else DummyVecEnv(thunks)
     venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
-    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
-    set_initial_alpha(model, initial_alpha)
-    imitation = None if imitate_answers is None else imitate(model, imitate_answers, seed=seed)
+    imitation = None
+    if resume is None:
+        model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **hyper)
+        set_initial_alpha(model, initial_alpha)
+        imitation = None if imitate_answers is None else imitate(model, imitate_answers, seed=seed)
+    else:
+        try:
+            model = PPO.load(resume, env=venv, device="cpu")
+        except ValueError as exc:  # e.g. a v0 policy on v1
+            venv.close()
+            raise ValueError(f"cannot resume {resume} on AlphaSelect-{env}: {exc}") from None
+        hyper = {**hyper, **{key: getattr(model, key) for key in ("n_steps", "batch_size", "n_epochs", "gamma",
+                                                                   "gae_lambda", "ent_coef", "target_kl")}}
+    total = whole_updates(steps, hyper["n_steps"] * n_envs)
     model.set_logger(configure(str(out), ["csv"]))
     callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
     summary = {"env": f"AlphaSelect-{env}", "steps_requested": steps, "steps_planned": total, "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
                "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
                "imitated": None if imitate_answers is None else [list(map(float, p)) for p in imitate_answers],
-               "imitation_mse": imitation}
+               "imitation_mse": imitation, "resumed_from": None if resume is None else str(resume),
+               "steps_before": int(model.num_timesteps)}
     return model, learn_and_save(model, venv, total, callbacks, out / MODEL_NAME, summary, hyper)
 
 
@@ -227,6 +243,8 @@ def main(argv=None) -> int:
                              "best response (at --price) instead of --initial-alpha (v1)")
     parser.add_argument("--price", type=float, default=None, help="with --imitate: the map's answers at this "
                                                                    "contact price (wins)")
+    parser.add_argument("--resume", type=Path, default=None,
+                        help="continue training this saved policy (.zip) for --steps more decisions")
     parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/alpha-<time>)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else default_out("alpha")
@@ -235,12 +253,13 @@ def main(argv=None) -> int:
         if args.price is not None and args.imitate is None:
             raise ValueError("--price picks --imitate's answers: give --imitate too")
         answers = None if args.imitate is None else load_best_response(args.imitate, args.price)
-        if args.steps >= 1 and args.n_envs >= 1:
+        if args.steps >= 1 and args.n_envs >= 1 and args.resume is None:  # (resumed: the policy's own n_steps)
             per_update = ppo_kwargs(args.n_envs, args.n_steps)["n_steps"] * args.n_envs
             say_rounding("train_alpha", args.steps, per_update, "decisions")
         return train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
                      args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
-                     crash_penalty=args.crash_penalty, env=args.env, imitate_answers=answers)
+                     crash_penalty=args.crash_penalty, env=args.env, imitate_answers=answers,
+                     resume=args.resume)
 
     return run_training("train_alpha", run, out, MODEL_NAME)
 
