@@ -10,8 +10,9 @@ Monte Carlo starts (``paper_mc``, top speeds ``PAPER_MC_V_MAX``), 6 s races (60 
   (:func:`agents.opponents.sample_opponent`);
 - ``blind``: the opponent-blind MPC, which is not a GNE agent (no true alpha).
 
-Up to three estimators watch every race (:data:`ESTIMATORS`, ``--estimators``): ``exact`` fed
-the exact states; ``fast`` fed the exact states and the ego's own plan from the previous states
+Up to four estimators watch every race (:data:`ESTIMATORS`, ``--estimators``): ``exact`` fed
+the exact states; ``all`` the same with every replica solving at every step (``min_weight=0``);
+``fast`` fed the exact states and the ego's own plan from the previous states
 as its ``reference``, predicting by continuation in alpha; ``noisy`` fed noisy states (1 cm on
 ``s`` and ``e_y`` -- i.e. on positions --, 0.01 rad on ``e_psi``; speed exact), each with the
 matching observation noise (and, noisy, a larger input noise: :data:`NOISY_INPUT_NOISE`).
@@ -64,8 +65,9 @@ POSITION_NOISE, HEADING_NOISE = 0.01, 0.01
 NOISY_INPUT_NOISE = (0.05, 0.04)
 #: The estimators: ``exact`` (exact states, one replica solve per grid point from its own
 #: history), ``fast`` (exact states, the ego's own plan as the reference and continuation in
-#: alpha: ``AlphaEstimator(continuation=True)``), ``noisy`` (noisy states, as ``exact``).
-ESTIMATORS = ("exact", "fast", "noisy")
+#: alpha: ``AlphaEstimator(continuation=True)``), ``noisy`` (noisy states, as ``exact``),
+#: ``all`` (as ``exact``, but every replica solves at every step: ``min_weight=0``).
+ESTIMATORS = ("exact", "fast", "noisy", "all")
 
 
 def noisy(track, states: dict, rng: np.random.Generator) -> dict:
@@ -91,7 +93,7 @@ def race(env, ego, opponent, estimators, seed: int) -> dict:
     traces = {name: [] for name in estimators}
     observed = {"exact": env.states}
     observed["noisy"] = noisy(env.track, observed["exact"], rng)
-    observed["fast"] = observed["exact"]
+    observed["fast"] = observed["all"] = observed["exact"]
     for name, est in estimators.items():
         est.reset()
         est.update(observed[name])
@@ -103,7 +105,7 @@ def race(env, ego, opponent, estimators, seed: int) -> dict:
         reference = ego.last_act_solution
         observed = {"exact": env.states}
         observed["noisy"] = noisy(env.track, observed["exact"], rng)
-        observed["fast"] = observed["exact"]
+        observed["fast"] = observed["all"] = observed["exact"]
         for name, est in estimators.items():
             est.update(observed[name], reference=reference if name == "fast" else None)
             traces[name].append((truth, est.alpha, *est.interval(0.9), not est.last_gated, est.last_information,
@@ -185,7 +187,8 @@ class BenchWorker:
         every = {"exact": lambda: AlphaEstimator(EGO, OPPONENT, game=game),
                  "fast": lambda: AlphaEstimator(EGO, OPPONENT, game=game, continuation=True),
                  "noisy": lambda: AlphaEstimator(EGO, OPPONENT, game=game, input_noise=NOISY_INPUT_NOISE,
-                                                 observation_noise=(1e-3, HEADING_NOISE, POSITION_NOISE))}
+                                                 observation_noise=(1e-3, HEADING_NOISE, POSITION_NOISE)),
+                 "all": lambda: AlphaEstimator(EGO, OPPONENT, game=game, min_weight=0.0)}
         self.estimators = {name: every[name]() for name in config["estimators"]}
 
     def race(self, job: tuple[int, dict]) -> dict:

@@ -12,9 +12,10 @@ table, one block per setting.
     python benchmarks/alpha_id_refilter.py --record preds.npz [--races 20] [--seed 0] [--workers 2]
     python benchmarks/alpha_id_refilter.py --refilter preds.npz --steering-noise 0.003 0.0015 [--switch-rate 0.02]
 
-The replicas that the default estimator leaves out (weight below 0.02) would have copied a
-neighbour's prediction. So a refiltered setting is close to the bench's ``exact`` estimator,
-not the same: confirm a chosen setting with ``alpha_id_bench.py`` itself.
+With the recording's own noise model the refilter gives the bench's ``all`` estimator exactly.
+The default estimator (``exact``) leaves out the replicas of weight below 0.02: they copy a
+neighbour's prediction and restart from its solution. So a refiltered setting is not the
+``exact`` estimator's: confirm a chosen setting with ``alpha_id_bench.py`` itself.
 """
 from __future__ import annotations
 
