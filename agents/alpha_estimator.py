@@ -278,7 +278,7 @@ class AlphaEstimator:
         self.posterior = np.exp(log_joint - top)
         self.posterior /= self.posterior.sum()
         log_grid_total = top + np.log(np.sum(np.exp(log_joint - top)))
-        self.p_other = float(1.0 / (1.0 + np.exp(log_grid_total - log_other)))
+        self.p_other = float(np.exp(log_other - np.logaddexp(log_grid_total, log_other)))  # no overflow
         nonzero = self.posterior > 0
         kl = np.sum(self.posterior[nonzero] * np.log(self.posterior[nonzero] / predicted[nonzero]))
         self.last_information = max(float(kl), 0.0)  # KL >= 0; rounding gives -1e-17

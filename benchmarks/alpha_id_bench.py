@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import time
@@ -174,22 +175,26 @@ def _interrupt(signum, frame):
 
 
 class BenchWorker:
-    """One process's env, game, ego, opponent and the two estimators (a study worker of
+    """One process's env, game, ego, opponent and estimators (a study worker of
     :func:`~gne_racing_env.study.runner.run_jobs`); ``race(job)`` races one start against every
-    opponent kind."""
+    opponent kind. No solve has a wall-clock limit (as in the studies), so the races and the
+    estimates do not depend on the machine's load."""
 
     def __init__(self, config: dict):
         self.env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
         game = agent_game(self.env.track, 2, self.env.params)
         game.mcp.wait_compiled()
-        self.ego = GNEMPCAgent(EGO, alpha=1.0, game=game)
-        self.opponent = Opponent(OPPONENT, self.env.track, self.env.params, game=game)
-        every = {"exact": lambda: AlphaEstimator(EGO, OPPONENT, game=game),
-                 "fast": lambda: AlphaEstimator(EGO, OPPONENT, game=game, continuation=True),
-                 "noisy": lambda: AlphaEstimator(EGO, OPPONENT, game=game, input_noise=NOISY_INPUT_NOISE,
-                                                 observation_noise=(1e-3, HEADING_NOISE, POSITION_NOISE)),
-                 "all": lambda: AlphaEstimator(EGO, OPPONENT, game=game, min_weight=0.0)}
-        self.estimators = {name: every[name]() for name in config["estimators"]}
+        self.ego = GNEMPCAgent(EGO, alpha=1.0, game=game, time_limit=math.inf)
+        self.opponent = Opponent(OPPONENT, self.env.track, self.env.params, game=game, time_limit=math.inf)
+        self.game = game
+        every = {"exact": {}, "fast": {"continuation": True}, "all": {"min_weight": 0.0},
+                 "noisy": {"input_noise": NOISY_INPUT_NOISE,
+                           "observation_noise": (1e-3, HEADING_NOISE, POSITION_NOISE)}}
+        self.estimators = {name: self.estimator(**every[name]) for name in config["estimators"]}
+
+    def estimator(self, **options) -> AlphaEstimator:
+        """An estimator of the opponent on this worker's game, without wall-clock limits."""
+        return AlphaEstimator(EGO, OPPONENT, game=self.game, time_limit=math.inf, **options)
 
     def race(self, job: tuple[int, dict]) -> dict:
         """``job = (seed, {kind: OpponentSpec})``: ``{kind: (traces per estimator, switch step)}``."""

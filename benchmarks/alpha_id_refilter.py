@@ -40,7 +40,7 @@ class RecordWorker(BenchWorker):
 
     def __init__(self, config: dict):
         super().__init__({"estimators": []})
-        self.estimator = AlphaEstimator(EGO, OPPONENT, game=self.ego.game, min_weight=0.0)
+        self.recorder = self.estimator(min_weight=0.0)
 
     def race(self, job) -> dict:
         """``job = (seed, {kind: OpponentSpec})``: per kind the states ``(T + 1, 2, 6)``, the grid
@@ -51,7 +51,7 @@ class RecordWorker(BenchWorker):
             self.opponent.set_spec(spec)
             self.ego.reset()
             self.opponent.reset()
-            est = self.estimator
+            est = self.recorder
             self.env.reset(seed=seed, options={"scenario": "paper_mc"})
             est.reset()
             est.update(self.env.states)
