@@ -190,10 +190,14 @@ class BenchWorker:
         every = {"exact": {}, "fast": {"continuation": True}, "all": {"min_weight": 0.0},
                  "noisy": {"input_noise": NOISY_INPUT_NOISE,
                            "observation_noise": (1e-3, HEADING_NOISE, POSITION_NOISE)}}
+        self.switch_rate = config.get("switch_rate")
         self.estimators = {name: self.estimator(**every[name]) for name in config["estimators"]}
 
     def estimator(self, **options) -> AlphaEstimator:
-        """An estimator of the opponent on this worker's game, without wall-clock limits."""
+        """An estimator of the opponent on this worker's game, without wall-clock limits (and
+        with the run's ``--switch-rate`` when given)."""
+        if self.switch_rate is not None:
+            options = {"switch_rate": self.switch_rate, **options}
         return AlphaEstimator(EGO, OPPONENT, game=self.game, time_limit=math.inf, **options)
 
     def race(self, job: tuple[int, dict]) -> dict:
@@ -214,14 +218,14 @@ def _kinds() -> dict:
     return kinds
 
 
-def _write(path: str, records: list[dict], seed: int, complete: bool) -> dict:
+def _write(path: str, records: list[dict], seed: int, complete: bool, settings: dict) -> dict:
     """Score the finished starts and, with ``path``, save them (atomically); returns the results."""
     results = {obs: {kind: score([r[kind][0][obs] for r in records], [r[kind][1] for r in records])
                      for kind in records[0]} for obs in records[0][next(iter(records[0]))][0]}
     if path:
         tmp = f"{path}.tmp"
         with open(tmp, "w") as f:
-            json.dump({"races": len(records), "seed": seed, "steps": STEPS, "complete": complete,
+            json.dump({"races": len(records), "seed": seed, "steps": STEPS, "complete": complete, **settings,
                        "results": results}, f, indent=1)
         os.replace(tmp, path)
     return results
@@ -234,6 +238,8 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (same results for any number)")
     parser.add_argument("--estimators", default=",".join(ESTIMATORS),
                         help=f"comma-separated estimators to run, of {', '.join(ESTIMATORS)} (default: all)")
+    parser.add_argument("--switch-rate", type=float, default=None,
+                        help="every estimator's forgetting per step (default: AlphaEstimator's, 0.02)")
     parser.add_argument("--json", help="write the results (and the settings) to this JSON file; "
                                        "rewritten after every finished start")
     args = parser.parse_args(argv)
@@ -250,6 +256,9 @@ def main(argv=None):
         except ValueError as exc:
             parser.error(str(exc))
 
+    if args.switch_rate is not None and not 0.0 <= args.switch_rate < 1.0:
+        parser.error(f"--switch-rate must be in [0, 1), got {args.switch_rate}")
+    settings = {"estimators": names, "switch_rate": args.switch_rate}
     kinds = _kinds()
     switch_rng = np.random.default_rng(args.seed)  # drawn before any race: the same for any --workers
     jobs = [(args.seed + i, {kind: sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None
@@ -257,14 +266,14 @@ def main(argv=None):
     records, started = [], time.perf_counter()
     signal.signal(signal.SIGTERM, _interrupt)  # a background run (SIGINT ignored) stops on SIGTERM
     try:  # Ctrl-C (SIGINT) stops after the finished starts and scores them
-        for record in run_jobs(BenchWorker, {"estimators": names}, jobs, workers=args.workers, desc="starts", unit="start"):
+        for record in run_jobs(BenchWorker, {"estimators": names, "switch_rate": args.switch_rate}, jobs, workers=args.workers, desc="starts", unit="start"):
             records.append(record)
-            _write(args.json, records, args.seed, complete=len(records) == len(jobs))
+            _write(args.json, records, args.seed, complete=len(records) == len(jobs), settings=settings)
     except KeyboardInterrupt:
         print(f"\ninterrupted: scoring the {len(records)} finished starts")
     if not records:
         return
-    results = _write(args.json, records, args.seed, complete=len(records) == len(jobs))
+    results = _write(args.json, records, args.seed, complete=len(records) == len(jobs), settings=settings)
     print(f"\n{len(records)} paper_mc starts per opponent kind (seeds {args.seed}..{args.seed + len(records) - 1}), "
           f"6 s races, {time.perf_counter() - started:.0f} s wall, {args.workers} worker(s)\n")
     print(table(results))
