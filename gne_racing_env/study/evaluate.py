@@ -30,7 +30,7 @@ final gap), chosen in hindsight on these very races, which flatters it -- and, w
 raced, every strategy against ``meta`` (``adaptive`` vs ``meta`` among them).
 
 With a contact price ``p`` (``EvalConfig.price``, in wins) every race also scores ``win - p * crash``
-(``crash``: contact or leaving the track), and ``priced`` holds each strategy's mean score with its
+(``crash``: car-car contact; leaving the track is not priced), and ``priced`` holds each strategy's mean score with its
 95% interval and its paired difference against the best-scoring fixed alpha (chosen in hindsight),
 plus ``best_priced``: per opponent type the best-scoring fixed alpha, in hindsight.
 
