@@ -126,7 +126,7 @@ def test_priced_scores_by_hand(model_path):
                 "alpha=10": high} for i, (kind, meta, low, high) in enumerate(rows)]
     priced = summarize(config, records)["priced"]
     assert priced["price"] == 2.0 and priced["best_fixed_alpha"] == {"yielding": 10.0, "blind": 0.1}
-    assert priced["best_single_alpha"] == "alpha=10"  # +0.25 against 0.1's -0.25
+    assert priced["best_single_alpha"] == 10.0  # +0.25 against 0.1's -0.25
     scores = priced["scores"]
     assert scores["alpha=0.1"]["score"] == pytest.approx(-0.25) and scores["meta"]["score"] == pytest.approx(0.0)
     assert scores["best_priced"]["score"] == pytest.approx(0.25)  # +1, -1 with 0.1, +1, 0 with 10

@@ -276,8 +276,8 @@ def priced_scores(config: EvalConfig, records: list[dict], by_type: dict[str, li
     per_type = {t: best(rows) for t, rows in by_type.items()}
     for r in records:
         r["best_priced"] = r[fixed_name(per_type[r["opponent"]["kind"]])]
-    single = fixed_name(best(records))
-    reference = score(single, records)
+    single = best(records)
+    reference = score(fixed_name(single), records)
     scores = {}
     for name in config.raced + ["best_fixed", "best_priced"]:
         own = score(name, records)
@@ -321,7 +321,7 @@ def markdown_table(results: dict) -> str:
         p = results["priced"]
         lines += ["", f"Score per race, win - {p['price']:g} x contact (best_priced: the best-scoring fixed alpha per "
                   "type in hindsight: " + ", ".join(f"{t} {a:g}" for t, a in p["best_fixed_alpha"].items()) + ")", "",
-                  f"| ego strategy | score | 95% CI | minus {p['best_single_alpha']} (paired) | 95% CI |",
+                  f"| ego strategy | score | 95% CI | minus {fixed_name(p['best_single_alpha'])} (paired) | 95% CI |",
                   "|---|---|---|---|---|"]
         for name, s in p["scores"].items():
             lines.append(f"| {name} | {s['score']:+.3f} | [{s['score_ci95'][0]:+.3f}, {s['score_ci95'][1]:+.3f}] | "
