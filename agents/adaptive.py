@@ -79,7 +79,7 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         if not 0.0 < other_threshold <= 1.0:
             raise ValueError(f"other_threshold must be in (0, 1], got {other_threshold!r}")
         self.default_alpha = positive_float("default_alpha", default_alpha)
-        self.best_response = None if best_response is None else _log_table(best_response)
+        self.best_response = None if best_response is None else log_table(best_response)
         self.alpha_bounds, self.other_threshold = (low, high), float(other_threshold)
         self.estimator = AlphaEstimator(agent_id, opponent, game=self.game, **(estimator_options or {}))
         self.history: list[dict] = []
@@ -99,8 +99,7 @@ class AdaptiveGNEAgent(GNEMPCAgent):
             return self.default_alpha
         if self.best_response is None:
             return float(np.clip(1.0 / est.alpha, *self.alpha_bounds))
-        opponent, ego = self.best_response
-        return float(np.clip(np.exp(np.interp(np.log(est.alpha), opponent, ego)), *self.alpha_bounds))
+        return float(answer_at(self.best_response, est.alpha, self.alpha_bounds))
 
     def act(self, states) -> np.ndarray:
         """Update the estimate with ``states`` (and the agent's own previous solve as the
@@ -114,7 +113,14 @@ class AdaptiveGNEAgent(GNEMPCAgent):
         return super().act(states)
 
 
-def _log_table(pairs: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+def answer_at(table: tuple[np.ndarray, np.ndarray], alpha_hat, bounds: tuple[float, float]):
+    """The answer of a :func:`log_table` at the opponent alpha(s) ``alpha_hat``: log-linear between
+    its pairs, constant beyond the end ones, clipped to ``bounds``."""
+    opponent, ego = table
+    return np.clip(np.exp(np.interp(np.log(alpha_hat), opponent, ego)), *bounds)
+
+
+def log_table(pairs: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
     """``(log opponent alphas, log ego alphas)`` of ``pairs``, sorted; ``ValueError`` on bad pairs."""
     try:
         table = np.array(pairs, dtype=float)

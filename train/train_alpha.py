@@ -27,7 +27,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-from agents.adaptive import ALPHA_BOUNDS, load_best_response
+from agents.adaptive import ALPHA_BOUNDS, answer_at, load_best_response, log_table
 from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, LOG_ALPHA_SCALE, RACE_STEPS, alpha_to_action
 from agents.opponents import parse_population
 from gne_racing_env.study.alpha_select import DEFAULT_CRASH_PENALTY, crash_penalty_of
@@ -115,15 +115,15 @@ def set_initial_alpha(model, alpha: float) -> None:
 V0_RANGES = [(-4.0, 4.0), (-1.0, 1.0), (-1.0, 1.0), (0.0, 3.2), (-1.5, 1.5), (-0.6, 0.6), (-0.6, 0.6),
              (-2.0, 2.0), (-2.0, 2.0), (-2.0, 2.0), (-4.0, 4.0), (-1.5, 1.5), (-4.0, 4.0), (-1.5, 1.5),
              (-1.0, 1.0), (0.0, 1.0)]
+
+
 def rule_actions(obs: np.ndarray, answers) -> np.ndarray:
     """The adaptive rule's action for v1 observations ``(n, 19)``: alpha 1 (action 0) until the
     estimate is informative (``obs[:, 18]``), then the answers ``[(opponent alpha, ego alpha)]``
     at ``alpha_hat`` (``obs[:, 16]``), log-linear between them, clipped to :data:`ALPHA_BOUNDS`;
     as :meth:`agents.AdaptiveGNEAgent.choose_alpha`, without its "not a GNE agent" test (the
     policy does not observe ``p_other``)."""
-    table = np.array(sorted(answers), dtype=float)
-    log_alpha_hat = obs[:, 16] * LOG_ALPHA_SCALE
-    answer = np.clip(np.exp(np.interp(log_alpha_hat, np.log(table[:, 0]), np.log(table[:, 1]))), *ALPHA_BOUNDS)
+    answer = answer_at(log_table(answers), np.exp(obs[:, 16] * LOG_ALPHA_SCALE), ALPHA_BOUNDS)
     actions = np.array([alpha_to_action(a) for a in answer])
     return np.where(obs[:, 18] > 0.5, actions, 0.0)[:, None]
 
