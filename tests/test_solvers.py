@@ -7,10 +7,12 @@ import scipy.optimize as so
 import scipy.sparse as sp
 
 from gne_racing_env.games.mcp import ParametricMCP
-from gne_racing_env.games.solvers import MCPResult, interior_point, natural_residual, semismooth_newton, solve_mcp
+from gne_racing_env.games.solvers import (MCPResult, interior_point, josephy_newton, natural_residual,
+                                          semismooth_newton, solve_mcp)
+from gne_racing_env.games.solvers.josephy_newton import LinearMCP
 from gne_racing_env.games.solvers.problems import infeasible_mcp, interacting_game, path_lcp, random_monotone_lcp
 
-METHODS = ["auto", "interior_point", "semismooth_newton"]
+METHODS = ["auto", "interior_point", "semismooth_newton", "josephy_newton"]
 
 
 @pytest.fixture(scope="module")
@@ -150,16 +152,81 @@ def test_interacting_game_random_instances_are_solved_cold(game, scenario):
     assert active >= 20  # the coupling is really active
 
 
-def test_interacting_game_warm_start_from_a_nearby_solution(game):
+@pytest.mark.parametrize("method", ["auto", "josephy_newton"])
+def test_interacting_game_warm_start_from_a_nearby_solution(game, method):
     rng = np.random.default_rng(12)
     for _ in range(10):
         theta = game.sample_theta(rng, "head_on")
         sol = game.mcp.solve(theta, game.rollout_guess(theta))
         nearby = theta.copy()
         nearby[:8] += 1e-3 * rng.standard_normal(8)  # slightly different initial states
-        warm = game.mcp.solve(nearby, sol.z, warm_start=True)
+        warm = game.mcp.solve(nearby, sol.z, warm_start=True, method=method)
         _check_game_solution(game, nearby, warm, 1e-8)
         assert warm.iterations <= 5
+
+
+def _complementary_solutions(M, q):
+    """Every solution of the LCP ``0 <= z ⟂ M z + q >= 0`` by enumerating the 2^n active sets."""
+    n = q.size
+    found = []
+    for mask in range(2 ** n):
+        basic = np.array([(mask >> j) & 1 for j in range(n)], bool)
+        z = np.zeros(n)
+        if basic.any():
+            z[basic] = np.linalg.solve(M[np.ix_(basic, basic)], -q[basic])
+        if z.min() >= -1e-12 and (M @ z + q).min() >= -1e-12:
+            found.append(z)
+    return found
+
+
+def test_lemke_finds_the_unique_solution_of_p_matrix_lcps():
+    """Nonsymmetric P-matrices (positive definite symmetric part): one solution each, which
+    Lemke reaches from any starting activity, in a handful of pivots."""
+    rng = np.random.default_rng(8)
+    for k in range(20):
+        n = 6
+        B, S = rng.standard_normal((n, n)), rng.standard_normal((n, n))
+        M = B @ B.T + 0.1 * np.eye(n) + (S - S.T)
+        q = rng.standard_normal(n)
+        (z_star,) = _complementary_solutions(M, q)
+        lmcp = LinearMCP(np.zeros(n), np.full(n, np.inf))
+        guess = rng.random(n) * (rng.random(n) < 0.5)
+        lower, upper = lmcp.activity(guess, M @ guess + q)
+        Ms = sp.csc_matrix(M)
+        held = lower | upper
+        H = np.where(held[:, None], np.eye(n), M)
+        z, status, pivots = lmcp.solve(Ms, q, lower, upper, lambda b: np.linalg.solve(H, b))
+        assert status == "solved", (k, status)
+        np.testing.assert_allclose(z, z_star, atol=1e-9)
+        assert pivots <= 4 * n
+
+
+def test_lemke_reports_a_ray_when_the_lcp_has_no_solution():
+    """``w = -z - 1 >= 0`` has no solution with ``z >= 0``: the Lemke path leaves to infinity,
+    and Josephy-Newton says it stalled instead of returning a point."""
+    M, q = np.array([[-1.0]]), np.array([-1.0])
+    lmcp = LinearMCP(np.zeros(1), np.full(1, np.inf))
+    z, status, _ = lmcp.solve(sp.csc_matrix(M), q, np.array([True]), np.array([False]), lambda b: b.copy())
+    assert z is None and status == "ray"
+    res = josephy_newton(lambda z: M @ z + q, lambda z: M, 0.0, np.inf, np.zeros(1))
+    assert not res.converged and res.status == "stalled" and "no linearization solved" in res.message
+
+
+def test_josephy_newton_is_exact_on_a_box_lcp_in_one_step_and_handles_upper_bounds_only():
+    """A linear MCP is its own linearization: one Josephy step solves it exactly, whatever
+    the activity changes. ``z <= 1`` alone (no lower bound) is solved by flipping signs."""
+    rng = np.random.default_rng(4)
+    n = 12
+    B = rng.standard_normal((n, n))
+    M = B @ B.T + 0.5 * np.eye(n)
+    q = 3 * rng.standard_normal(n)
+    lb = np.where(rng.random(n) < 0.5, -rng.random(n), -np.inf)
+    ub = np.where(rng.random(n) < 0.7, rng.random(n), np.inf)
+    res = josephy_newton(lambda z: M @ z + q, lambda z: M, lb, ub, np.zeros(n), tol=1e-10)
+    ref = ParametricMCP.linear(M, q, lb=lb, ub=ub).solve(method="interior_point", tol=1e-10)
+    assert res.converged and res.iterations == 1
+    np.testing.assert_allclose(res.z, ref.z, atol=1e-8)
+    assert np.any(~np.isfinite(lb) & np.isfinite(ub) & (np.abs(res.z - ub) < 1e-12))  # an upper-only bound is active
 
 
 @pytest.mark.parametrize("linear_solver", ["qr", "dense"])

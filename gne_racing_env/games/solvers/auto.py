@@ -19,7 +19,10 @@ stage by stage until one solves. First two stages:
 
 Then :data:`FALLBACK_STAGES`: the interior point started with small multipliers, with a
 stronger regularization, semismooth Newton with a monotone line search, the interior point
-from the best point so far. The failure reported is a divergence if any stage diverged
+from the best point so far, and last Josephy-Newton with Lemke pivoting (:mod:`.josephy_newton`)
+from the start and from the best point: it rescues about a third of the racing game's warm
+solves that every other stage fails (5 of 16 in 1,196 recorded ones) and, being last, changes
+no solution the earlier stages find. The failure reported is a divergence if any stage diverged
 (the signature of infeasibility), else the stage with the smallest residual; its
 ``message`` lists every stage. All stages share one iteration and wall-time budget.
 
@@ -38,10 +41,14 @@ import scipy.sparse as sp
 
 from .base import Limits, MCPResult, Stage, check_bounds, check_point
 from .interior_point import interior_point
+from .josephy_newton import josephy_newton
 from .semismooth_newton import semismooth_newton
 
-METHODS = ("auto", "interior_point", "semismooth_newton")
-_ALIASES = {"ip": "interior_point", "newton": "semismooth_newton", "fb": "semismooth_newton"}
+METHODS = ("auto", "interior_point", "semismooth_newton", "josephy_newton")
+_ALIASES = {"ip": "interior_point", "newton": "semismooth_newton", "fb": "semismooth_newton",
+            "josephy": "josephy_newton", "pivoting": "josephy_newton"}
+_SOLVERS = {"interior_point": interior_point, "semismooth_newton": semismooth_newton,
+            "josephy_newton": josephy_newton}
 
 
 def solve_mcp(
@@ -63,8 +70,8 @@ def solve_mcp(
     """Solve ``lb <= z <= ub ⟂ F(z)`` from ``z0``.
 
     ``fun(z) -> F(z)`` (shape ``(n,)``), ``jac(z) -> dF/dz`` (sparse or dense ``(n, n)``).
-    ``method``: ``"auto"``, ``"interior_point"`` (``"ip"``) or ``"semismooth_newton"``
-    (``"newton"``, ``"fb"``). ``tol``: natural-residual tolerance (inf-norm);
+    ``method``: ``"auto"``, ``"interior_point"`` (``"ip"``), ``"semismooth_newton"``
+    (``"newton"``, ``"fb"``) or ``"josephy_newton"`` (``"josephy"``, ``"pivoting"``). ``tol``: natural-residual tolerance (inf-norm);
     ``max_iter``: total Newton iterations; ``time_limit``: wall time in seconds;
     ``warm_start``: ``z0`` is close to a solution (e.g. a shifted previous solution);
     ``polish_tol``: where ``auto`` hands over from the interior point to Newton;
@@ -82,7 +89,7 @@ def solve_mcp(
     limits = Limits(max_iter, time_limit)
     common = dict(tol=tol, limits=limits)
     if method != "auto":
-        solver = interior_point if method == "interior_point" else semismooth_newton
+        solver = _SOLVERS[method]
         extra = {"warm_start": warm_start} if method == "interior_point" else {}
         res = solver(fun, jac, lb, ub, z0, **extra, **common, **options)
         res.stages = (Stage(res.method, res.status, res.iterations, res.residual, res.solve_time),)
@@ -135,8 +142,12 @@ def solve_mcp(
         stages = [newton_first, interior_first, *FALLBACK_STAGES]
     else:
         stages = [interior_first, ("newton", "start", {}), *FALLBACK_STAGES]
+    def josephy(start: np.ndarray, variant: dict) -> MCPResult:
+        begin = limits.elapsed()
+        return ran(josephy_newton(fun, jac, lb, ub, start, **common, **variant), begin)
+
     for kind, start, variant in stages:
-        solver = newton if kind == "newton" else interior_then_polish
+        solver = {"newton": newton, "josephy": josephy}.get(kind, interior_then_polish)
         begin = z0 if start == "start" else min(tried, key=lambda r: r.residual).z
         res = solver(begin, variant)
         if res.converged or out_of_budget(res):
@@ -158,4 +169,6 @@ FALLBACK_STAGES = [
     ("interior_point", "start", {"regularization": 1e-4}),
     ("newton", "start", {"memory": 1}),
     ("interior_point", "best", {}),
+    ("josephy", "start", {}),
+    ("josephy", "best", {}),
 ]

@@ -211,6 +211,12 @@ class NewtonSystem:
             data[self._p.diag] += self.eta
         return data
 
+    def scaled(self, data: np.ndarray, row_scale: np.ndarray, diag: np.ndarray) -> np.ndarray:
+        """Nonzeros of ``diag(row_scale) A + diag(diag)`` for ``A``'s nonzeros ``data`` (a new array)."""
+        out = data * row_scale[self._p.indices]
+        out[self._p.diag] += diag
+        return out
+
     def transpose_times(self, data: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``A' v`` for ``A`` with nonzeros ``data`` (from :meth:`assemble`), without building ``A``."""
         return np.bincount(self._p.cols, data * v[self._p.indices], minlength=self.n)
