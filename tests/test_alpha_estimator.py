@@ -174,6 +174,7 @@ def test_the_race_command_checks_best_response_arguments(tmp_path):
     assert main(common + ["--best-response", answers]) == 2                  # the ego is not adaptive
     assert main(common + ["--ego-agent", "adaptive", "--price", "1"]) == 2   # a price without a map
     assert main(common + ["--ego-agent", "adaptive", "--best-response", answers, "--price", "0.5"]) == 2
+    assert main(common + ["--ego-agent", "adaptive", "--bayes"]) == 2          # --bayes without a map
 
 
 def _believe(agent, k):
@@ -247,3 +248,40 @@ def test_refilter_reproduces_the_filter_from_recorded_predictions(game):
     assert again.solves == 0  # the predictions were the recorded ones
     sharper = refilter(AlphaEstimator("car_0", "car_1", game=game, grid_size=5, input_noise=(0.05, 0.001)), recorded)
     assert sharper[-1][3] / sharper[-1][2] < trace[-1][3] / trace[-1][2]  # less input noise: a narrower interval
+
+
+def test_the_bayes_response_maximizes_the_maps_expected_score(game):
+    """Two ego alphas, two opponent columns: pressing (0.05) scores 0.4 against a yielding
+    opponent (10) and -0.2 against an aggressive one (0.1); yielding (20) scores 0.1 against
+    both. Expected under a belief ``p`` on the aggressive column: ``0.4 - 0.6 p`` against 0.1,
+    so the answer turns from pressing to yielding at ``p = 0.5``."""
+    from pathlib import Path
+    from agents.adaptive import ResponseScores, load_response_scores
+    scores = ResponseScores(np.array([0.05, 20.0]), np.array([0.1, 10.0]), np.array([[-0.2, 0.4], [0.1, 0.1]]))
+    log_alpha = np.log([0.1, 10.0])
+    np.testing.assert_allclose(scores.expected(log_alpha, [0.25, 0.75]), [0.25, 0.1])
+    assert scores.bayes_response(log_alpha, [0.4, 0.6]) == 0.05 and scores.bayes_response(log_alpha, [0.6, 0.4]) == 20.0
+    np.testing.assert_allclose(scores.expected(np.log([1.0]), [1.0]), [0.1, 0.1])   # halfway in log: the mean
+    np.testing.assert_allclose(scores.expected(np.log([0.01, 100.0]), [0.5, 0.5]), [0.1, 0.1])  # constant beyond
+    agent = AdaptiveGNEAgent("car_0", "car_1", game=game, best_response=scores, alpha_bounds=(0.02, 50.0),
+                             estimator_options={"grid_size": 5})
+    agent.estimator.reset()
+    est = agent.estimator    # the prior over [0.02, 50]: cells 0-1 below 0.1 ... a press on balance
+    expected_prior = scores.expected(est.log_grid, est.posterior)
+    assert agent.choose_alpha() == (0.05 if expected_prior[0] > expected_prior[1] else 20.0)
+    _believe(agent, 0)                                # certain of 0.02: yield
+    assert agent.choose_alpha() == 20.0
+    _believe(agent, 4)                                # certain of 50: press
+    assert agent.choose_alpha() == 0.05
+    agent.estimator.p_other = 0.9                     # not a GNE agent: the default alpha
+    assert agent.choose_alpha() == 1.0
+    paper = load_response_scores(Path(__file__).resolve().parents[1] / "docs" / "respond_paper_mc_200" / "results.json",
+                                 price=1.0)
+    assert paper.scores.shape == (7, 7)
+    assert paper.scores[0, 0] == pytest.approx(0.02 - 0.195)   # ego 0.02 vs 0.02: 4 wins, 39 contacts of 200
+    for bad in (dict(ego_alphas=[1.0], opponent_alphas=[1.0, 2.0], scores=[[0.0]]),
+                dict(ego_alphas=[1.0], opponent_alphas=[2.0, 1.0], scores=[[0.0, 0.0]])):
+        with pytest.raises(ValueError):
+            ResponseScores(**{k: np.array(v) for k, v in bad.items()})
+    with pytest.raises(ValueError, match="contact price"):
+        load_response_scores("x.json", price=-1.0)

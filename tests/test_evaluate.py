@@ -7,7 +7,7 @@ import gymnasium
 import numpy as np
 import pytest
 
-from agents.adaptive import load_best_response
+from agents.adaptive import load_best_response, load_response_scores
 from gne_racing_env.cli import main
 from gne_racing_env.study.evaluate import (EvalConfig, best_alpha, fixed_name, markdown_table, paired_test,
                                            run_evaluation, sample_cases, summarize)
@@ -141,7 +141,10 @@ def test_best_response_config(model_path):
     config = EvalConfig(model="/nonexistent.zip", strategies=("adaptive",), best_response=answers, price=1.0)
     assert config.answers() == load_best_response(answers, price=1.0) and config.best_response == str(answers)
     assert EvalConfig(model="/nonexistent.zip", strategies=("adaptive",)).answers() is None
+    bayes = EvalConfig(model="/nonexistent.zip", strategies=("adaptive",), best_response=answers, price=1.0, bayes=True)
+    np.testing.assert_array_equal(bayes.answers().scores, load_response_scores(answers, 1.0).scores)
     for kwargs, match in (({"best_response": answers}, "adaptive strategy"),
+                          ({"strategies": ("adaptive",), "bayes": True}, "give best_response"),
                           ({"strategies": ("adaptive",), "best_response": answers, "price": 0.5}, "price 0.5"),
                           ({"strategies": ("adaptive",), "price": -1.0}, "contact price"),
                           ({"strategies": ("adaptive",), "price": math.nan}, "contact price")):

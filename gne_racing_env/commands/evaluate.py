@@ -35,6 +35,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--price", type=float, default=None,
                         help="wins a contact costs: also score every race win - price * contact, and pick "
                              "--best-response's answers at this price")
+    parser.add_argument("--bayes", action="store_true",
+                        help="with --best-response: the adaptive ego plays the map's ego alpha with the best "
+                             "score (win - price * contact) expected under its whole estimate of the opponent")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
@@ -44,7 +47,7 @@ def _run(args: argparse.Namespace) -> int:
     strategies = tuple(name.strip() for name in args.strategies.split(",") if name.strip())
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
                         strategies=strategies, alphas=tuple(args.alphas), scenario=args.scenario, steps=args.steps,
-                        k=args.k, best_response=args.best_response, price=args.price)
+                        k=args.k, best_response=args.best_response, price=args.price, bayes=args.bayes)
     check_output_dir(args.out)
     results = run_evaluation(config, args.out, workers=args.workers, backend=args.backend)
     print(markdown_table(results))

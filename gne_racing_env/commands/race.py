@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
-from agents.adaptive import load_best_response
+from agents.adaptive import load_best_response, load_response_scores
 
 from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
@@ -44,6 +44,9 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
                              "its best response (at --price when given) instead of its default rule")
     parser.add_argument("--price", type=float, default=None,
                         help="with --best-response: the map's answers at this contact price (wins)")
+    parser.add_argument("--bayes", action="store_true",
+                        help="with --best-response: the adaptive car plays the map's alpha with the best score "
+                             "(win - price * contact) expected under its whole estimate of the other car")
     parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
                         help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
                              "opponent (GNE-MPC only)")
@@ -116,9 +119,14 @@ def _played(spec: tuple, agent) -> str:
 
 
 def _run_race(args: argparse.Namespace) -> int:
-    if args.price is not None and args.best_response is None:
-        raise ValueError("--price picks --best-response's answers: give --best-response too")
-    answers = None if args.best_response is None else load_best_response(args.best_response, args.price)
+    if (args.price is not None or args.bayes) and args.best_response is None:
+        raise ValueError("--price and --bayes pick --best-response's answers: give --best-response too")
+    if args.best_response is None:
+        answers = None
+    elif args.bayes:
+        answers = load_response_scores(args.best_response, args.price or 0.0)
+    else:
+        answers = load_best_response(args.best_response, args.price)
     return race_from_args(args.track, (args.ego_agent, args.ego_alpha), (args.opponent_agent, args.opponent_alpha),
                           args.seed, args.steps, None if args.no_gif else args.gif, args.cars, answers)
 

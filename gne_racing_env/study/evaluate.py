@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import EGO, OPPONENT, AdaptiveGNEAgent, GNEMPCAgent, MetaAlphaAgent
-from agents.adaptive import load_best_response
+from agents.adaptive import ResponseScores, load_best_response, load_response_scores
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS, policy_k
 from agents.opponents import ALL_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
 
@@ -80,8 +80,9 @@ class EvalConfig:
     ``alphas``. ``model`` is the ``meta`` policy (needed only when ``meta`` is raced), ``k`` its
     steps per decision (default: the policy's own, :func:`agents.meta_alpha.policy_k`).
     ``best_response`` (a response map's ``results.json``, only with ``adaptive``) gives the adaptive
-    ego that map's answers (at contact price ``price`` when given); ``price`` (wins per contact,
-    >= 0) also adds the priced scores to the results."""
+    ego that map's answers (at contact price ``price`` when given), or with ``bayes`` its Bayes
+    response to the map's scores at that price (:class:`agents.adaptive.ResponseScores`);
+    ``price`` (wins per contact, >= 0) also adds the priced scores to the results."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
@@ -95,6 +96,7 @@ class EvalConfig:
     k: int | None = None
     best_response: str | None = None
     price: float | None = None
+    bayes: bool = False
 
     def __post_init__(self):
         if self.k is None:
@@ -122,15 +124,22 @@ class EvalConfig:
         make_track(self.track)
         if self.price is not None and not (math.isfinite(self.price) and self.price >= 0):
             raise ValueError(f"the contact price must be a finite number of wins >= 0, got {self.price!r}")
+        if self.bayes and self.best_response is None:
+            raise ValueError("bayes answers with a response map's scores: give best_response too")
         if self.best_response is not None:
             if "adaptive" not in self.strategies:
                 raise ValueError("best_response is the adaptive strategy's: race adaptive or drop it")
             object.__setattr__(self, "best_response", str(self.best_response))
             self.answers()
 
-    def answers(self) -> list[tuple[float, float]] | None:
-        """The adaptive ego's ``(opponent alpha, ego alpha)`` answers (``None``: its default rule)."""
-        return None if self.best_response is None else load_best_response(self.best_response, self.price)
+    def answers(self) -> list[tuple[float, float]] | ResponseScores | None:
+        """The adaptive ego's ``(opponent alpha, ego alpha)`` answers, or with ``bayes`` the map's
+        scores (``None``: its default rule)."""
+        if self.best_response is None:
+            return None
+        if self.bayes:
+            return load_response_scores(self.best_response, self.price or 0.0)
+        return load_best_response(self.best_response, self.price)
 
     @property
     def v_max(self) -> tuple[float, float] | None:
