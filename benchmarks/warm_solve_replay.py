@@ -10,7 +10,8 @@ and, with ``--compare`` (a previous replay's ``--save``), how many solutions are
 identical and how many agree to 1e-9.
 
     python benchmarks/warm_solve_replay.py --record warm.npz [--races 10] [--seed 5]
-    python benchmarks/warm_solve_replay.py --replay warm.npz [--save out.npz] [--compare ref.npz] [--newton-cap 15]
+    python benchmarks/warm_solve_replay.py --replay warm.npz [--save out.npz] [--compare ref.npz]
+        [--newton-cap 15 | --first josephy_newton]
 """
 from __future__ import annotations
 
@@ -57,12 +58,14 @@ def record(path: Path, races: int, seed: int) -> int:
     return len(solves)
 
 
-def replay(path: Path, newton_cap: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def replay(path: Path, newton_cap: int | None = None, first: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CPU seconds, solved flags and solutions of every recorded solve, with today's code.
 
     ``newton_cap``: instead of the recorded method, semismooth Newton for at most that many
     iterations, then (if it fails) the portfolio's cold order from the same start (the interior
-    point first): the portfolio without the rest of a stalled warm Newton stage."""
+    point first): the portfolio without the rest of a stalled warm Newton stage. ``first``: a
+    method of :func:`~gne_racing_env.games.solvers.solve_mcp` (e.g. ``josephy_newton``) from the
+    recorded start first, then (if it fails) the recorded solve."""
     data = np.load(path)
     env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX)  # the recorded game's cars
     game = GNEMPCAgent("car_0", track=env.track, vehicle_params=env.params).game
@@ -73,7 +76,11 @@ def replay(path: Path, newton_cap: int | None = None) -> tuple[np.ndarray, np.nd
     for theta, z0, values, method in zip(data["theta"], data["z0"], data["options"], data["method"]):
         options = {k: (int(v) if k == "max_iter" else float(v)) for k, v in zip(OPTIONS[1:], values) if np.isfinite(v)}
         begin = time.process_time()
-        if newton_cap is None:
+        if first is not None:
+            res = mcp.solve(theta, z0, method=first, warm_start=True, **options)
+            if not res.converged:
+                res = mcp.solve(theta, z0, method=str(method), warm_start=True, **options)
+        elif newton_cap is None:
             res = mcp.solve(theta, z0, method=str(method), warm_start=True, **options)
         else:
             options = {k: v for k, v in options.items() if k != "max_iter"}
@@ -96,14 +103,18 @@ def main(argv=None) -> int:
     p.add_argument("--compare", type=Path, help="a previous replay's --save: count identical solutions")
     p.add_argument("--newton-cap", type=int, help="replay as: Newton for at most this many iterations, "
                                                    "then the interior point from the start (see replay())")
+    p.add_argument("--first", help="replay as: this solve_mcp method first (e.g. josephy_newton), then the "
+                                    "recorded solve if it fails")
     args = p.parse_args(argv)
+    if args.first and args.newton_cap:
+        p.error("give --first or --newton-cap, not both")
     if not (args.record or args.replay):
         p.error("give --record PATH or --replay PATH")
     if args.record:
         n = record(args.record, args.races, args.seed)
         print(f"recorded {n} warm solves of {args.races} races (seed {args.seed}) to {args.record}")
     if args.replay:
-        cpu, solved, z = replay(args.replay, args.newton_cap)
+        cpu, solved, z = replay(args.replay, args.newton_cap, args.first)
         ms = cpu * 1e3
         print(f"| solves | solved | CPU total (s) | mean (ms) | median | p95 | p99 | max |\n|---|---|---|---|---|---|---|---|\n"
               f"| {ms.size} | {solved.sum()} | {cpu.sum():.2f} | {ms.mean():.2f} | {np.median(ms):.2f} | "
