@@ -53,17 +53,24 @@ def test_random_monotone_lcps_satisfy_complementarity(method):
         assert z.min() >= 0 and w.min() >= -1e-9 and np.max(np.minimum(z, np.abs(w))) <= 1e-9
 
 
+def _random_box_qp(rng, n=12, p_lower=0.7):
+    """``(M, q, lb, ub)``: symmetric positive definite ``M``, a lower bound on about ``p_lower``
+    of the entries and an upper bound on about 70% of them (some only one, some neither)."""
+    B = rng.standard_normal((n, n))
+    M = B @ B.T + 0.5 * np.eye(n)
+    q = 3 * rng.standard_normal(n)
+    lb = np.where(rng.random(n) < p_lower, -rng.random(n), -np.inf)
+    ub = np.where(rng.random(n) < 0.7, rng.random(n), np.inf)
+    return M, q, lb, ub
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_box_lcp_matches_a_bound_constrained_qp(method):
     """Symmetric positive definite M: the box LCP is the KKT system of min 0.5 z'Mz + q'z on the box."""
     rng = np.random.default_rng(5)
     for _ in range(10):
-        n = 12
-        B = rng.standard_normal((n, n))
-        M = B @ B.T + 0.5 * np.eye(n)
-        q = 3 * rng.standard_normal(n)
-        lb = np.where(rng.random(n) < 0.7, -rng.random(n), -np.inf)
-        ub = np.where(rng.random(n) < 0.7, rng.random(n), np.inf)
+        M, q, lb, ub = _random_box_qp(rng)
+        n = q.size
         res = ParametricMCP.linear(M, q, lb=lb, ub=ub).solve(method=method, tol=1e-10)
         ref = so.minimize(lambda z: 0.5 * z @ M @ z + q @ z, np.clip(np.zeros(n), lb, ub), jac=lambda z: M @ z + q,
                           bounds=list(zip(lb, ub)), method="L-BFGS-B", options=dict(gtol=1e-12, ftol=1e-15))
@@ -215,14 +222,8 @@ def test_lemke_reports_a_ray_when_the_lcp_has_no_solution():
 def test_josephy_newton_is_exact_on_a_box_lcp_in_one_step_and_handles_upper_bounds_only():
     """A linear MCP is its own linearization: one Josephy step solves it exactly, whatever
     the activity changes. ``z <= 1`` alone (no lower bound) is solved by flipping signs."""
-    rng = np.random.default_rng(4)
-    n = 12
-    B = rng.standard_normal((n, n))
-    M = B @ B.T + 0.5 * np.eye(n)
-    q = 3 * rng.standard_normal(n)
-    lb = np.where(rng.random(n) < 0.5, -rng.random(n), -np.inf)
-    ub = np.where(rng.random(n) < 0.7, rng.random(n), np.inf)
-    res = josephy_newton(lambda z: M @ z + q, lambda z: M, lb, ub, np.zeros(n), tol=1e-10)
+    M, q, lb, ub = _random_box_qp(np.random.default_rng(4), p_lower=0.5)
+    res = josephy_newton(lambda z: M @ z + q, lambda z: M, lb, ub, np.zeros(q.size), tol=1e-10)
     ref = ParametricMCP.linear(M, q, lb=lb, ub=ub).solve(method="interior_point", tol=1e-10)
     assert res.converged and res.iterations == 1
     np.testing.assert_allclose(res.z, ref.z, atol=1e-8)
