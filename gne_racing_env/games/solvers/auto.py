@@ -22,7 +22,7 @@ stronger regularization, semismooth Newton with a monotone line search, the inte
 from the best point so far, and last Josephy-Newton with Lemke pivoting (:mod:`.josephy_newton`)
 from the start and from the best point: it rescues about a third of the racing game's warm
 solves that every other stage fails (5 of 16 in 1,196 recorded ones) and, being last, changes
-no solution the earlier stages find. The failure reported is a divergence if any stage diverged
+no solution the earlier stages find (a race changes where a rescued solve used to fall back). The failure reported is a divergence if any stage diverged
 (the signature of infeasibility), else the stage with the smallest residual; its
 ``message`` lists every stage. All stages share one iteration and wall-time budget.
 
