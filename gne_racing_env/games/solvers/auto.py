@@ -44,9 +44,6 @@ from .interior_point import interior_point
 from .josephy_newton import josephy_newton
 from .semismooth_newton import semismooth_newton
 
-#: Iterations of ``auto``'s first (Newton) stage on a warm start before the interior point takes over.
-WARM_NEWTON_ITER = 15
-
 METHODS = ("auto", "interior_point", "semismooth_newton", "josephy_newton")
 _ALIASES = {"ip": "interior_point", "newton": "semismooth_newton", "fb": "semismooth_newton",
             "josephy": "josephy_newton", "pivoting": "josephy_newton"}
@@ -139,12 +136,10 @@ def solve_mcp(
 
     if first not in ("interior_point", "newton"):
         raise ValueError(f"first must be 'interior_point' or 'newton', got {first!r}")
+    newton_first = ("newton", "start", {} if warm_start else {"patience": 10})
     interior_first = ("interior_point", "start", {})
-    if warm_start:
-        stages = [("newton", "start", {"stage_iter": WARM_NEWTON_ITER}), interior_first, ("newton", "start", {}),
-                  *FALLBACK_STAGES]
-    elif first == "newton":
-        stages = [("newton", "start", {"patience": 10}), interior_first, *FALLBACK_STAGES]
+    if warm_start or first == "newton":
+        stages = [newton_first, interior_first, *FALLBACK_STAGES]
     else:
         stages = [interior_first, ("newton", "start", {}), *FALLBACK_STAGES]
     def josephy(start: np.ndarray, variant: dict) -> MCPResult:

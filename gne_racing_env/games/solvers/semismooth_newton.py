@@ -146,7 +146,6 @@ def semismooth_newton(
     regularization: float = 0.0,
     linear_solver: str = "auto",
     patience: int = 30,
-    stage_iter: int | None = None,
     verbose: bool = False,
     limits: Limits | None = None,
 ) -> MCPResult:
@@ -204,8 +203,6 @@ def semismooth_newton(
         stop = limits.exceeded()
         if stop:
             return result(stop, z, F, f"natural residual {nat:.3g} > tol {tol:.3g}")
-        if stage_iter is not None and it >= stage_iter:
-            return result("stalled", z, F, f"natural residual {nat:.3g} after the stage's {stage_iter} iterations")
         if nat < 0.9 * best:
             best, since_best = nat, 0
         elif since_best >= patience:
