@@ -99,11 +99,10 @@ class LinearMCP:
         """
         n, box = self.n, self.box
         upper_box = upper[box]
-        held_rows = lower.copy()
 
         def initial_solve(c1: np.ndarray, c2: np.ndarray) -> np.ndarray | None:
             """``B0^{-1} (c1, c2)`` in positions, by one solve with ``H``."""
-            b = np.where(held_rows, 0.0, c1)
+            b = np.where(lower, 0.0, c1)
             b[box[upper_box]] = c2[upper_box]
             y = solve_held(b)
             if y is None:
