@@ -111,8 +111,8 @@ class GNEMPCAgent(MPCAgent):
             if self.planner == "realtime":
                 sol = self.game.warm_solve(x, shifted, factors=self.factors, tol=self.tol,
                                            time_limit=max(deadline - time.perf_counter(), 1e-6))
-            else:
-                sol = self._solve(x, shifted, deadline)
+            else:  # linearized rows: a failed warm start goes to the cold start, not the fallback stages
+                sol = self._solve(x, shifted, deadline, fallbacks=self.game.config.collision == "exact")
             stages += sol.stages
         if sol is None or (not sol.converged and time.perf_counter() < deadline):
             sol = self._solve(x, None, deadline)
@@ -123,6 +123,6 @@ class GNEMPCAgent(MPCAgent):
                     {car: sol.positions(car) for car in self.game.players}, time.perf_counter() - begin,
                     tuple(stages))
 
-    def _solve(self, x, guess, deadline: float) -> RacingSolution:
+    def _solve(self, x, guess, deadline: float, fallbacks: bool = True) -> RacingSolution:
         return self.game.solve(x, factors=self.factors, initial_guess=guess, tol=self.tol,
-                               time_limit=max(deadline - time.perf_counter(), 1e-6))
+                               time_limit=max(deadline - time.perf_counter(), 1e-6), fallbacks=fallbacks)

@@ -34,6 +34,10 @@ Targets: err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detected within 1 
 of interaction; update mean <= 3 ms.
 
     python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--workers 2] [--json out.json]
+        [--collision linearized]
+
+``--collision linearized`` plays every GNE game of the bench (ego, opponents, the estimators'
+replicas) with linearized collision rows (:class:`~gne_racing_env.racing.game.GameConfig`).
 
 Ctrl-C (or SIGTERM) stops the run and scores the starts whose races (every opponent kind) are finished.
 """
@@ -45,15 +49,18 @@ import math
 import os
 import signal
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent, agent_game
+from agents.base import CLOSED_LOOP_GAME
 from agents.alpha_estimator import AlphaEstimator
 from agents.opponents import Opponent, OpponentSpec, sample_opponent
 from gne_racing_env import parallel_env
 from gne_racing_env.commands.options import check_output_file
 from gne_racing_env.racing import PAPER_MC_V_MAX
+from gne_racing_env.racing.game import COLLISION_MODELS
 from gne_racing_env.study.runner import run_jobs
 
 ALPHAS = (0.05, 0.2, 1.0, 5.0, 20.0)
@@ -182,7 +189,8 @@ class BenchWorker:
 
     def __init__(self, config: dict):
         self.env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
-        game = agent_game(self.env.track, 2, self.env.params)
+        game = agent_game(self.env.track, 2, self.env.params,
+                          replace(CLOSED_LOOP_GAME, collision=config.get("collision", "exact")))
         game.mcp.wait_compiled()
         self.ego = GNEMPCAgent(EGO, alpha=1.0, game=game, time_limit=math.inf)
         self.opponent = Opponent(OPPONENT, self.env.track, self.env.params, game=game, time_limit=math.inf)
@@ -240,6 +248,8 @@ def main(argv=None):
                         help=f"comma-separated estimators to run, of {', '.join(ESTIMATORS)} (default: all)")
     parser.add_argument("--switch-rate", type=float, default=None,
                         help="every estimator's forgetting per step (default: AlphaEstimator's, 0.02)")
+    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
+                        help="the game's collision rows (ego, GNE opponents and estimators)")
     parser.add_argument("--json", help="write the results (and the settings) to this JSON file; "
                                        "rewritten after every finished start")
     args = parser.parse_args(argv)
@@ -258,7 +268,7 @@ def main(argv=None):
 
     if args.switch_rate is not None and not 0.0 <= args.switch_rate < 1.0:
         parser.error(f"--switch-rate must be in [0, 1), got {args.switch_rate}")
-    settings = {"estimators": names, "switch_rate": args.switch_rate}
+    settings = {"estimators": names, "switch_rate": args.switch_rate, "collision": args.collision}
     kinds = _kinds()
     switch_rng = np.random.default_rng(args.seed)  # drawn before any race: the same for any --workers
     jobs = [(args.seed + i, {kind: sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None
@@ -266,7 +276,7 @@ def main(argv=None):
     records, started = [], time.perf_counter()
     signal.signal(signal.SIGTERM, _interrupt)  # a background run (SIGINT ignored) stops on SIGTERM
     try:  # Ctrl-C (SIGINT) stops after the finished starts and scores them
-        for record in run_jobs(BenchWorker, {"estimators": names, "switch_rate": args.switch_rate}, jobs, workers=args.workers, desc="starts", unit="start"):
+        for record in run_jobs(BenchWorker, settings, jobs, workers=args.workers, desc="starts", unit="start"):
             records.append(record)
             _write(args.json, records, args.seed, complete=len(records) == len(jobs), settings=settings)
     except KeyboardInterrupt:

@@ -10,10 +10,12 @@ race (mean, median, p95, p99, max), the first call's median, the share of solve 
 calls over 10 ms, race steps per second (wall, env steps included), the fallback rate
 (plans not solved), the time-limit count, and the agents' stage counts. With ``--baseline``
 the same races also run with ``--baseline-planner`` (default ``mcp``: the MCP portfolio warm
-start, the agents' default) and the table gets its ratios.
+start, the agents' default) and ``--baseline-collision`` (default ``exact``), and the table gets
+its ratios. ``--collision linearized`` races the game with linearized collision rows
+(:class:`~gne_racing_env.racing.game.GameConfig`); a column is named ``planner/collision``.
 
     python benchmarks/closed_loop_bench.py [--cars 2] [--races 30] [--steps 60] [--seed 0]
-        [--planner realtime] [--baseline] [--json PATH]
+        [--planner realtime] [--collision exact] [--baseline] [--json PATH]
 """
 from __future__ import annotations
 
@@ -23,10 +25,14 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from dataclasses import replace
+
 import numpy as np
 
 from agents import GNEMPCAgent
+from agents.base import CLOSED_LOOP_GAME
 from gne_racing_env.envs.racing_env import parallel_env
+from gne_racing_env.racing.game import COLLISION_MODELS
 from gne_racing_env.racing.scenarios import EXTRA_V_MAX, PAPER_MC_V_MAX, sample_paper_mc_cars
 from gne_racing_env.racing.track import make_track
 
@@ -49,13 +55,14 @@ def race(env, agents: dict, start: dict, steps: int) -> dict:
     return {"wall": wall, "cpu": cpu, "steps": taken, "seconds": time.perf_counter() - begin}
 
 
-def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float) -> dict:
-    """Race every start with agents of ``planner``; the figures of one table column."""
+def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float, collision: str = "exact") -> dict:
+    """Race every start with agents of ``planner`` on the game with ``collision`` rows; the
+    figures of one table column."""
     track = make_track("L")
     v_max = tuple(PAPER_MC_V_MAX) + (EXTRA_V_MAX,) * (n_cars - 2)
     env = parallel_env(track=track, n_cars=n_cars, v_max=v_max, max_steps=steps)
     first = GNEMPCAgent("car_0", track=track, n_cars=n_cars, vehicle_params=env.params, planner=planner,
-                        time_limit=time_budget)
+                        time_limit=time_budget, config=replace(CLOSED_LOOP_GAME, collision=collision))
     first.game.wait_compiled()
     agents = {f"car_{i}": first if i == 0 else
               GNEMPCAgent(f"car_{i}", alpha=1.0, game=first.game, planner=planner, time_limit=time_budget)
@@ -78,7 +85,7 @@ def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float)
     failures = sum(a.stats.failures for a in agents.values())
     stages = Counter(s.method for a in agents.values() for plan in a.stats.stages for s in plan)
     return {
-        "planner": planner, "cars": n_cars, "races": len(starts), "calls": int(t.size),
+        "planner": planner if collision == "exact" else f"{planner}/{collision}", "cars": n_cars, "races": len(starts), "calls": int(t.size),
         "mean_ms": float(t.mean()), "median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
         "p99_ms": float(np.percentile(t, 99)), "max_ms": float(t.max()),
         "cpu_mean_ms": float(c.mean()), "cpu_p99_ms": float(np.percentile(c, 99)),
@@ -124,14 +131,16 @@ def main(argv=None) -> int:
     p.add_argument("--planner", default="realtime", help="the agents' planner (default realtime)")
     p.add_argument("--baseline", action="store_true", help="also race --baseline-planner, as the ratio baseline")
     p.add_argument("--baseline-planner", default="mcp")
+    p.add_argument("--collision", choices=COLLISION_MODELS, default="exact", help="the game's collision rows")
+    p.add_argument("--baseline-collision", choices=COLLISION_MODELS, default="exact")
     p.add_argument("--time-budget", type=float, default=0.1, help="agents' per-step time budget (s)")
     p.add_argument("--json", type=Path, help="write the figures (and the per-call details) here")
     args = p.parse_args(argv)
     track = make_track("L")
     rng = np.random.default_rng(args.seed)
     starts = [sample_paper_mc_cars(track, rng, args.cars) for _ in range(args.races)]
-    planners = ([args.baseline_planner] if args.baseline else []) + [args.planner]
-    results = [run(planner, args.cars, starts, args.steps, args.time_budget) for planner in planners]
+    methods = ([(args.baseline_planner, args.baseline_collision)] if args.baseline else []) + [(args.planner, args.collision)]
+    results = [run(planner, args.cars, starts, args.steps, args.time_budget, collision) for planner, collision in methods]
     print(f"{args.cars} cars, {args.races} races x {args.steps} steps, seed {args.seed}, L track, "
           f"time budget {args.time_budget:g} s\n")
     print(table(results))

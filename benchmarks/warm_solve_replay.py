@@ -9,9 +9,12 @@ today's code and reports CPU time per solve (mean, median, p95, p99, max), the s
 and, with ``--compare`` (a previous replay's ``--save``), how many solutions are bitwise
 identical and how many agree to 1e-9.
 
-    python benchmarks/warm_solve_replay.py --record warm.npz [--races 10] [--seed 5]
+    python benchmarks/warm_solve_replay.py --record warm.npz [--races 10] [--seed 5] [--collision linearized]
     python benchmarks/warm_solve_replay.py --replay warm.npz [--save out.npz] [--compare ref.npz]
         [--newton-cap 15 | --first josephy_newton]
+
+A recording of the game with linearized collision rows (``--collision linearized``) keeps that
+in the file (``collision``), and its replay builds the same game.
 """
 from __future__ import annotations
 
@@ -20,21 +23,25 @@ import math
 import time
 from pathlib import Path
 
+from dataclasses import replace
+
 import numpy as np
 
 from agents import GNEMPCAgent
+from agents.base import CLOSED_LOOP_GAME
 from gne_racing_env.envs.racing_env import parallel_env
 from gne_racing_env.games.mcp import ParametricMCP
+from gne_racing_env.racing.game import COLLISION_MODELS
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc_cars
 from gne_racing_env.racing.track import make_track
 
 from closed_loop_bench import run as closed_loop_run
 
 #: Solver options of a warm solve that are saved with it (the rest are the defaults).
-OPTIONS = ("method", "tol", "max_iter", "time_limit")
+OPTIONS = ("method", "tol", "max_iter", "time_limit", "warm_newton_iter")
 
 
-def record(path: Path, races: int, seed: int) -> int:
+def record(path: Path, races: int, seed: int, collision: str = "exact") -> int:
     """Race and save every warm solve; returns their number."""
     solves = []
     original = ParametricMCP.solve
@@ -50,11 +57,12 @@ def record(path: Path, races: int, seed: int) -> int:
     starts = [sample_paper_mc_cars(track, rng, 2) for _ in range(races)]
     ParametricMCP.solve = recording
     try:
-        closed_loop_run("mcp", 2, starts, 60, math.inf)
+        closed_loop_run("mcp", 2, starts, 60, math.inf, collision)
     finally:
         ParametricMCP.solve = original
     np.savez_compressed(path, theta=np.array([s[0] for s in solves]), z0=np.array([s[1] for s in solves]),
-                        options=np.array([s[2] for s in solves]), method=np.array([s[3] for s in solves]))
+                        options=np.array([s[2] for s in solves]), method=np.array([s[3] for s in solves]),
+                        collision=np.array(collision))
     return len(solves)
 
 
@@ -68,13 +76,16 @@ def replay(path: Path, newton_cap: int | None = None, first: str | None = None) 
     recorded start first, then (if it fails) the recorded solve."""
     data = np.load(path)
     env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX)  # the recorded game's cars
-    game = GNEMPCAgent("car_0", track=env.track, vehicle_params=env.params).game
+    collision = str(data["collision"]) if "collision" in data.files else "exact"
+    game = GNEMPCAgent("car_0", track=env.track, vehicle_params=env.params,
+                       config=replace(CLOSED_LOOP_GAME, collision=collision)).game
     env.close()
     game.wait_compiled()
     mcp = game.gnep.compiled().mcp
     cpu, solved, z = [], [], []
     for theta, z0, values, method in zip(data["theta"], data["z0"], data["options"], data["method"]):
-        options = {k: (int(v) if k == "max_iter" else float(v)) for k, v in zip(OPTIONS[1:], values) if np.isfinite(v)}
+        options = {k: (int(v) if k in ("max_iter", "warm_newton_iter") else float(v))
+                   for k, v in zip(OPTIONS[1:], values) if np.isfinite(v)}
         begin = time.process_time()
         if first is not None:
             res = mcp.solve(theta, z0, method=first, warm_start=True, **options)
@@ -98,6 +109,7 @@ def main(argv=None) -> int:
     p.add_argument("--record", type=Path, help="race and save the warm solves here (.npz)")
     p.add_argument("--races", type=int, default=10)
     p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--collision", choices=COLLISION_MODELS, default="exact", help="the recorded game's collision rows")
     p.add_argument("--replay", type=Path, help="replay the warm solves saved here")
     p.add_argument("--save", type=Path, help="save the replay's solutions here (.npz)")
     p.add_argument("--compare", type=Path, help="a previous replay's --save: count identical solutions")
@@ -111,7 +123,7 @@ def main(argv=None) -> int:
     if not (args.record or args.replay):
         p.error("give --record PATH or --replay PATH")
     if args.record:
-        n = record(args.record, args.races, args.seed)
+        n = record(args.record, args.races, args.seed, args.collision)
         print(f"recorded {n} warm solves of {args.races} races (seed {args.seed}) to {args.record}")
     if args.replay:
         cpu, solved, z = replay(args.replay, args.newton_cap, args.first)

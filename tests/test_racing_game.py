@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.games.solvers.base import natural_residual
+from gne_racing_env.racing.game import GameConfig, RacingGame
 from gne_racing_env.racing.horizon import KAPPA_BLEND, CarHorizon, SmoothedTrack
 from gne_racing_env.racing.scenarios import sample_reliability_start
 from gne_racing_env.study.sweep import alpha_grid, alpha_sweep, frenet_state
@@ -105,6 +106,39 @@ def test_shifted_warm_start_converges_in_a_few_iterations(l_game):
     assert again.converged and again.iterations <= 30
     # the shifted plan predicted the new solution's first stages closely
     assert np.max(np.abs(again.states["car_0"][1:5, 2] - first.states["car_0"][2:6, 2])) < 0.05
+
+
+#: Side by side on the L track's first straight, car_0 0.45 m behind and faster: the collision rows bind.
+CLOSE = {"car_0": [2.2, 0.0, 0.2, -0.12, 0.0, 0.0], "car_1": [1.6, 0.0, 0.65, 0.08, 0.0, 0.0]}
+
+
+def test_linearized_collision_rows_converge_to_the_exact_equilibrium(l_game):
+    """Sequential convexification: each solve linearizes the collision rows at its initial guess;
+    re-solving from the previous solution converges to the exact game's GNE (same sigma), and
+    every iterate keeps the cars d_safe apart (the half-planes are inner approximations)."""
+    linear = RacingGame(l_game.track, config=GameConfig(collision="linearized"))
+    factors = l_game.alpha_factors("car_1", 0.2)
+    exact = l_game.solve(CLOSE, factors=factors)
+    assert exact.converged and exact.solution.sigma.max() > 0.05          # the rows bind
+    sol = linear.solve(CLOSE, factors=factors, initial_guess=linear.lane_keeping_start(CLOSE))
+    errors = []
+    for _ in range(8):
+        assert sol.converged and sol.min_distance() >= linear.d_safe - 1e-6
+        errors.append(max(np.abs(sol.solution.x[c] - exact.solution.x[c]).max() for c in linear.players))
+        sol = linear.solve(CLOSE, factors=factors, initial_guess=sol.solution)
+    assert errors[0] > 0.05 and errors[-1] < 1e-5                          # from 5 cm off to the exact GNE
+    assert all(b < 0.5 * a for a, b in zip(errors[:5], errors[1:6]))       # a linear rate
+    np.testing.assert_allclose(sol.solution.sigma, exact.solution.sigma, atol=1e-4)
+    # the fixed point solves the exact game's MCP
+    c = l_game.gnep.compiled()
+    params = {k: v for k, v in sol.solution.params.items() if k.startswith("x0_")}
+    z, theta = l_game.gnep.pack(sol.solution), l_game.gnep._theta(sol.solution.factors, params)[0]
+    assert natural_residual(z, np.asarray(c.mcp.residual(z, theta)).reshape(-1), c.lb, c.ub) < 1e-5
+    normals = linear.collision_normals(sol.solution.x)["normal_car_0_car_1"].reshape(-1, 2)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+    assert l_game.collision_normals(sol.solution.x) == {}                  # exact rows: no parameters
+    with pytest.raises(ValueError, match="collision"):
+        GameConfig(collision="convex")
 
 
 def test_closed_track_unwraps_s_across_the_start_line(l_game):

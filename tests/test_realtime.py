@@ -75,3 +75,30 @@ def test_n_car_starts_and_race_solve_and_certify(n_cars, tmp_path):
     report = agent.game.verify(agent.last_solution, tol=1e-5)
     assert report.is_equilibrium and report.kkt_residual <= agent.tol
     assert race_from_args("L", ("gne", 0.05), ("gne", 1.0), seed=0, steps=2, gif=None, cars=n_cars) == 0
+
+
+def test_linearized_collision_rows_race_certified_and_apart(tmp_path):
+    """Closed loop with linearized collision rows: every step solves, certifies as an equilibrium
+    of the game linearized at its warm start, and plans the cars at least d_safe apart; a
+    three-car race runs from the command's entry point."""
+    from dataclasses import replace
+    from agents.base import CLOSED_LOOP_GAME
+    env = make_race_env("L", steps=8)
+    start = sample_paper_mc(env.track, np.random.default_rng(11))
+    config = replace(CLOSED_LOOP_GAME, collision="linearized")
+    ego = GNEMPCAgent("car_0", track=env.track, alpha=0.05, vehicle_params=env.params, time_limit=math.inf,
+                      config=config)
+    opponent = GNEMPCAgent("car_1", alpha=1.0, game=ego.game, time_limit=math.inf)
+    env.reset(options={"initial_states": start})
+    for _ in range(8):
+        states = env.states
+        actions = {"car_0": ego.act(states), "car_1": opponent.act(states)}
+        for agent in (ego, opponent):
+            sol = agent.last_solution
+            assert agent.stats.last_status == "solved" and sol.residual <= agent.tol
+            assert "normal_car_0_car_1" in sol.solution.params
+            assert agent.game.verify(sol, tol=1e-5).is_equilibrium
+            assert sol.min_distance() >= ego.game.d_safe - 1e-6
+        env.step(actions)
+    assert race_from_args("L", ("gne", 0.05), ("gne", 1.0), seed=0, steps=2, gif=None, cars=3,
+                          collision="linearized") == 0

@@ -172,6 +172,24 @@ def test_interacting_game_warm_start_from_a_nearby_solution(game, method):
         assert warm.iterations <= 5
 
 
+def test_a_capped_warm_newton_stage_hands_over_to_the_interior_point(game):
+    """``warm_newton_iter``: the warm start's first Newton stage stops after that many iterations
+    ("stalled"), the interior point takes over, and the solve still ends at a solution."""
+    rng = np.random.default_rng(12)
+    theta = game.sample_theta(rng, "head_on")
+    sol = game.mcp.solve(theta, game.rollout_guess(theta))
+    far = theta.copy()
+    far[:8] += 0.05 * rng.standard_normal(8)   # a start that needs a few Newton steps
+    free = game.mcp.solve(far, sol.z, warm_start=True)
+    assert free.stages[0].method == "semismooth_newton" and free.stages[0].iterations >= 2
+    capped = game.mcp.solve(far, sol.z, warm_start=True, warm_newton_iter=1)
+    assert [(s.method, s.status, s.iterations) for s in capped.stages[:1]] == [("semismooth_newton", "stalled", 1)]
+    assert capped.stages[1].method == "interior_point"
+    _check_game_solution(game, far, capped, 1e-8)
+    with pytest.raises(ValueError, match="warm_newton_iter"):
+        game.mcp.solve(far, sol.z, warm_start=True, warm_newton_iter=0)
+
+
 def _complementary_solutions(M, q):
     """Every solution of the LCP ``0 <= z ⟂ M z + q >= 0`` by enumerating the 2^n active sets."""
     n = q.size

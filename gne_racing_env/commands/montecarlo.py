@@ -5,6 +5,7 @@ import argparse
 import os
 from pathlib import Path
 
+from ..racing.game import COLLISION_MODELS
 from ..study.montecarlo import STRATEGIES, StudyConfig, run_study
 from ..study.runner import BACKENDS
 from . import Command
@@ -21,11 +22,14 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/montecarlo"), help="output directory")
+    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
+                        help="the agents' collision rows: exact (the paper's) or linearized (half-planes)")
 
 
 def _run(args: argparse.Namespace) -> int:
     config = StudyConfig(runs=args.runs, seed=args.seed, ego_alpha=args.ego_alpha,
-                         opponent_alpha=args.opponent_alpha, track=args.track, steps=args.steps)
+                         opponent_alpha=args.opponent_alpha, track=args.track, steps=args.steps,
+                         collision=args.collision)
     check_output_dir(args.out)
     results = run_study(config, args.out, workers=args.workers, backend=args.backend)
     print(f"{results['runs']} paired races on {config.track}, seed {config.seed}, opponent alpha "

@@ -9,17 +9,20 @@ trajectories.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
 from agents.adaptive import load_best_response, load_response_scores
+from agents.base import CLOSED_LOOP_GAME
 
 from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
 from ..racing.scenarios import (EXTRA_V_MAX, PAPER_MC_V_MAX, open_track_start_range, sample_paper_mc,
                                 sample_paper_mc_cars)
+from ..racing.game import COLLISION_MODELS
 from ..racing.track import make_track
 from ..study.race import AGENT_KINDS, make_agent, run_race
 from . import Command
@@ -50,14 +53,18 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
     parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
                         help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
                              "opponent (GNE-MPC only)")
+    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
+                        help="the GNE-MPC agents' collision rows: exact (the paper's) or linearized "
+                             "(half-planes, re-linearized every solve: faster)")
 
 
 def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None,
-                   cars: int = 2, best_response=None) -> int:
+                   cars: int = 2, best_response=None, collision: str = "exact") -> int:
     """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``;
     ``cars``: 2, or 3-4 GNE-MPC cars (every car after ``car_0`` plays ``opponent``), from
     :func:`~gne_racing_env.racing.scenarios.sample_paper_mc_cars`; ``best_response``: the
-    ``(opponent alpha, own alpha)`` answers of an ``adaptive`` agent (``None``: its default rule)."""
+    ``(opponent alpha, own alpha)`` answers of an ``adaptive`` agent (``None``: its default rule);
+    ``collision``: the GNE-MPC agents' collision rows (``exact`` or ``linearized``)."""
     if cars > 2 and (ego[0], opponent[0]) != ("gne", "gne"):
         raise ValueError(f"--cars {cars} races GNE-MPC agents only (--ego-agent gne --opponent-agent gne)")
     if best_response is not None and "adaptive" not in (ego[0], opponent[0]):
@@ -69,11 +76,12 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     rng = np.random.default_rng(seed)
     if cars == 2:
         start = sample_paper_mc(env.track, rng, open_track_start_range(env.track))
-        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps, best_response)
+        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps, best_response, collision)
                   for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
     else:
         start = sample_paper_mc_cars(env.track, rng, cars)
-        first = GNEMPCAgent(EGO, track=env.track, alpha=ego[1], n_cars=cars, vehicle_params=env.params)
+        first = GNEMPCAgent(EGO, track=env.track, alpha=ego[1], n_cars=cars, vehicle_params=env.params,
+                            config=replace(CLOSED_LOOP_GAME, collision=collision))
         agents = {EGO: first, **{name: GNEMPCAgent(name, alpha=opponent[1], game=first.game)
                                  for name in env.possible_agents[1:]}}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)
@@ -128,7 +136,7 @@ def _run_race(args: argparse.Namespace) -> int:
     else:
         answers = load_best_response(args.best_response, args.price)
     return race_from_args(args.track, (args.ego_agent, args.ego_alpha), (args.opponent_agent, args.opponent_alpha),
-                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars, answers)
+                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars, answers, args.collision)
 
 
 def _run_demo(args: argparse.Namespace) -> int:

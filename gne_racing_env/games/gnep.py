@@ -252,14 +252,17 @@ class GNEP:
     # ----------------------------------------------------------------- solving
     def solve(self, factors: FactorSpec | None = None, params: Mapping | None = None,
               initial_guess=None, *, method: str = "auto", tol: float = 1e-8,
-              max_iter: int | None = None, time_limit: float | None = None) -> Solution:
+              max_iter: int | None = None, time_limit: float | None = None,
+              warm_newton_iter: int | None = None, fallbacks: bool = True) -> Solution:
         """Solve for the GNE with the given factors (default all ones: normalized).
 
         ``initial_guess``: ``None`` (cold start: x = 0 clipped into its bounds, mu = 0,
         lambda = sigma = ``COLD_DUAL``), a previous :class:`Solution` of this game (primal and
         dual warm start), or a dict ``{player: array}`` (primal start; other players and the
         duals as in a cold start). A failed solve is reported through ``converged``/``status``,
-        never raised; bad input raises ``ValueError``/``KeyError``.
+        never raised; bad input raises ``ValueError``/``KeyError``. ``warm_newton_iter``,
+        ``fallbacks``: see :func:`~.solvers.solve_mcp` (a warm start's capped first Newton stage;
+        ``auto`` without its fallback stages).
         """
         c = self.compiled()
         theta, fac, par = self._theta(factors, params)
@@ -269,6 +272,10 @@ class GNEP:
             options["max_iter"] = max_iter
         if time_limit is not None:
             options["time_limit"] = time_limit
+        if warm_newton_iter is not None:
+            options["warm_newton_iter"] = warm_newton_iter
+        if not fallbacks:
+            options["fallbacks"] = False
         res = c.mcp.solve(theta, z0=z0, method=method, warm_start=warm, **options)
         return self._solution(res, fac, par)
 

@@ -17,6 +17,20 @@ parameters are every car's current 6-state ``[v, e_psi, s, e_y, X, Y]`` (only th
 part is used) and, through the GNEP, the factors; the MCP is built once per game, so new
 states or factors rebuild nothing.
 
+**Linearized collision rows** (``GameConfig(collision="linearized")``): each row is replaced
+by its half-plane at a linearization point,
+
+    2 d_safe (d_safe - n^{ij}_k . (p^i_k - p^j_k)) <= 0,
+
+with the unit normals ``n^{ij}_k`` runtime parameters (``normal_car_i_car_j``, ``2 N``
+entries ``[n_x, n_y]`` per step) that :meth:`RacingGame.solve` sets from the initial guess's
+positions (:meth:`RacingGame.collision_normals`): one step of sequential convexification
+per solve. The half-plane keeps the cars apart (``||p^i - p^j|| >= n . (p^i - p^j) >=
+d_safe``) and fixes on which side of each other they plan, which is the solution branch the
+exact rows let a solve jump off. At a fixed point (normals along the solution's own
+``p^i_k - p^j_k``) a row is active exactly when the exact one is, with the same gradient,
+so the point is a GNE of the exact game with the same ``sigma``.
+
 On a closed track the cars' ``s`` are unwrapped relative to ``car_0`` before solving
 (the opponent's ``s`` moved by a multiple of the track length to within half a lap of
 ``car_0``), so progress differences and costs are meaningful across the start line.
@@ -38,17 +52,20 @@ from ..games.gnep import COLD_DUAL
 from ..games.ipopt import ipopt_solver
 from ..games.jit import BackgroundCompile, compile_functions, jit_mode, library_path
 from ..games.solvers.base import Stage
-from .horizon import LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
+from .horizon import E_Y, LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
 from .track import Track
 from .vehicle import DT, VehicleParams
 
 #: Dynamics rows (Frenet states) per step and car.
 _ROWS_PER_STEP = 4
-#: Semismooth-Newton iterations :meth:`RacingGame.warm_solve` gives the shifted warm start.
+#: Semismooth-Newton iterations :meth:`RacingGame.warm_solve` gives the shifted warm start (and
+#: the first Newton stage of every warm ``auto`` solve with linearized collision rows).
 #: Measured (20 paper_mc races, 2,360 warm solves of the MCP portfolio): 90% of the warm Newton
 #: solves that succeed take <= 14 iterations, 99% <= 33; the ones that stall crawl for a median
 #: 45 iterations (36 ms) while collision rows switch on.
 WARM_NEWTON_ITER = 15
+#: The collision-row models of :class:`GameConfig` (module docstring).
+COLLISION_MODELS = ("exact", "linearized")
 
 
 @dataclass(frozen=True)
@@ -58,7 +75,9 @@ class GameConfig:
     ``horizon``: prediction steps ``N``; ``dt``: step length (s); ``beta``: input-effort
     weight; ``d_safe``: minimal centre distance (m) between two cars (two discs of
     ``d_safe/2``); ``substeps``: RK4 sub-steps per step in the prediction model;
-    ``lane_margin``: clearance (m) the predicted car bodies keep from the track edges.
+    ``lane_margin``: clearance (m) the predicted car bodies keep from the track edges;
+    ``collision``: ``"exact"`` (the paper's rows) or ``"linearized"`` (half-planes at the
+    initial guess, see the module docstring).
     The defaults are the paper's game (:data:`PAPER_GAME`); the closed-loop agents play
     :data:`agents.base.CLOSED_LOOP_GAME`.
     """
@@ -69,6 +88,7 @@ class GameConfig:
     d_safe: float = 0.4
     substeps: int = 1
     lane_margin: float = 0.0
+    collision: str = "exact"
 
     def __post_init__(self):
         object.__setattr__(self, "horizon", positive_int("horizon", self.horizon))
@@ -77,6 +97,8 @@ class GameConfig:
             object.__setattr__(self, name, positive_float(name, getattr(self, name)))
         if not (np.isfinite(self.lane_margin) and self.lane_margin >= 0):
             raise ValueError(f"lane_margin must be a non-negative number of metres, got {self.lane_margin!r}")
+        if self.collision not in COLLISION_MODELS:
+            raise ValueError(f"collision must be one of {COLLISION_MODELS}, got {self.collision!r}")
 
 
 #: The paper's racing game (section VII): N = 10, dt = 0.1 s, beta = 0.1, d_safe = 0.4 m, no edge margin.
@@ -189,15 +211,46 @@ class RacingGame:
         for name, car in self.cars.items():
             rivals = sum(progress[o] for o in self.players if o != name) / (self.n_cars - 1)
             game.set_cost(name, -progress[name] + rivals + self.beta / 2 * car.effort(z[name]))
-        game.add_shared_constraint(self._shared_rows(z))
+        if self.config.collision == "linearized":
+            normals = {pair: game.add_parameter(_normal_name(pair), 2 * self.horizon) for pair in self.pairs}
+            game.add_shared_constraint(self._linearized_rows(z, normals))
+        else:
+            game.add_shared_constraint(self._shared_rows(z))
         game.compiled()  # build the MCP now, once
         return game
 
     def _shared_rows(self, z: dict) -> ca.SX:
-        """Collision rows ``d_safe^2 - ||p^i_k - p^j_k||^2`` per pair and step ``k = 1..N``."""
+        """Collision rows ``d_safe^2 - ||p^i_k - p^j_k||^2`` per pair and step ``k = 1..N``
+        (the MCP's with ``collision="exact"``; the NLP starts' always)."""
         pos = {name: car.positions(z[name]) for name, car in self.cars.items()}
         return ca.vertcat(*[self.d_safe ** 2 - ca.sumsqr(pi - pj)
                             for a, b in self.pairs for pi, pj in zip(pos[a], pos[b])])
+
+    def _linearized_rows(self, z: dict, normals: dict) -> ca.SX:
+        """Half-plane rows ``2 d_safe (d_safe - n_k . (p^i_k - p^j_k))`` (module docstring)."""
+        pos = {name: car.positions(z[name]) for name, car in self.cars.items()}
+        d = self.d_safe
+        return ca.vertcat(*[2 * d * (d - ca.dot(normals[(a, b)][2 * k:2 * k + 2], pi - pj))
+                            for a, b in self.pairs for k, (pi, pj) in enumerate(zip(pos[a], pos[b]))])
+
+    def collision_normals(self, x: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The linearized rows' parameters at the primal ``x`` (``{car: variables}``): per pair
+        ``normal_car_i_car_j``, the unit vectors ``(p^i_k - p^j_k) / ||p^i_k - p^j_k||`` of
+        steps ``k = 1..N`` flattened (``[1, 0]`` where the two positions coincide). ``{}`` for
+        the exact rows."""
+        if self.config.collision != "linearized":
+            return {}
+        pos = {}
+        for name, car in self.cars.items():
+            stages = np.asarray(x[name], dtype=float).reshape(self.horizon, STAGE_SIZE)
+            X, Y, _ = self.track.frenet_to_global(stages[:, S], stages[:, E_Y])
+            pos[name] = np.column_stack([X, Y])
+        out = {}
+        for pair in self.pairs:
+            dp = pos[pair[0]] - pos[pair[1]]
+            r = np.linalg.norm(dp, axis=1, keepdims=True)
+            out[_normal_name(pair)] = np.where(r > 1e-9, dp / np.maximum(r, 1e-9), [1.0, 0.0]).reshape(-1)
+        return out
 
     @property
     def horizon(self) -> int:
@@ -512,14 +565,18 @@ class RacingGame:
     # ------------------------------------------------------------------ solving
     def solve(self, states, *, factors=None, initial_guess: Solution | None = None,
               method: str = "auto", tol: float = 1e-6, max_iter: int | None = None,
-              time_limit: float | None = None) -> RacingSolution:
+              time_limit: float | None = None, fallbacks: bool = True) -> RacingSolution:
         """Solve the game from the cars' current ``states``.
 
         ``factors``: per-car factors (``{"car_0": 1.0, "car_1": 0.05}``, or any GNEP factor
         specification; :meth:`alpha_factors` builds them from one car's alpha; default
         normalized). ``initial_guess``: a :class:`Solution` from
         :meth:`cold_start` (default) or :meth:`shift`, or a previous ``RacingSolution``'s
-        ``solution`` (continuation in the factors). ``tol``: MCP natural residual (inf-norm).
+        ``solution`` (continuation in the factors); linearized collision rows are linearized
+        at its positions, and their ``auto`` solve caps its first Newton stage at
+        :data:`WARM_NEWTON_ITER` iterations (it keeps the solution branch there, unlike on the
+        exact rows). ``tol``: MCP natural residual (inf-norm); ``fallbacks=False``: ``auto``
+        without its fallback stages (for a caller with a better second attempt, e.g. a cold start).
         A failed solve comes back with ``converged=False`` and a ``status``.
         """
         x0 = self.unwrap(states)
@@ -529,8 +586,11 @@ class RacingGame:
             guess = self.cold_start(x0, factors)
             start_time = time.perf_counter() - start
         params = {f"x0_{name}": x0[name] for name in self.players}
+        params.update(self.collision_normals(guess.x))
+        linearized = self.config.collision == "linearized"
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
-                              max_iter=max_iter, time_limit=time_limit)
+                              max_iter=max_iter, time_limit=time_limit,
+                              warm_newton_iter=WARM_NEWTON_ITER if linearized else None, fallbacks=fallbacks)
         return self.result(sol, start_time)
 
     def warm_solve(self, states, shifted: Solution, *, factors=None, tol: float = 1e-6,
@@ -593,6 +653,11 @@ def _params_per_car(vehicle_params, n: int) -> list[VehicleParams]:
     if len(params) != n or not all(isinstance(p, VehicleParams) for p in params):
         raise ValueError(f"vehicle_params must be one VehicleParams or {n} of them, got {vehicle_params!r}")
     return params
+
+
+def _normal_name(pair: tuple[str, str]) -> str:
+    """The GNEP parameter of a pair's linearized collision normals."""
+    return f"normal_{pair[0]}_{pair[1]}"
 
 
 def _shift_blocks(values: np.ndarray, block: int) -> np.ndarray:

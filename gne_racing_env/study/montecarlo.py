@@ -5,20 +5,23 @@ raced twice: the ego (``car_0``, faster, trailing) plays ``alpha = 1`` (*normali
 ``alpha = ego_alpha`` (*non-normalized*), the opponent (``car_1``) plays
 ``opponent_alpha`` in both. Each car re-solves its own game every step. Starts are drawn
 before any race runs and every race is deterministic, so the results do not depend on the
-number of workers or on the backend.
+number of workers or on the backend. ``collision="linearized"`` races every car on the game
+with linearized collision rows (:class:`~gne_racing_env.racing.game.GameConfig`).
 """
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
+from agents.base import CLOSED_LOOP_GAME
 
 from ..checks import positive_float, positive_int
+from ..racing.game import COLLISION_MODELS
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
 from .plots import plot_starts
@@ -43,9 +46,13 @@ class StudyConfig:
     #: Wall-clock limit of one solve (s). Solves are always capped in iterations; the default
     #: (no wall-clock limit) keeps the results independent of machine load and worker count.
     time_limit: float = math.inf
+    #: The agents' collision rows: ``"exact"`` or ``"linearized"``.
+    collision: str = "exact"
 
     def __post_init__(self):
         positive_int("runs", self.runs)
+        if self.collision not in COLLISION_MODELS:
+            raise ValueError(f"collision must be one of {COLLISION_MODELS}, got {self.collision!r}")
         positive_int("steps", self.steps)
         for name in ("ego_alpha", "opponent_alpha"):
             positive_float(name.replace("_", "-"), getattr(self, name))
@@ -70,11 +77,12 @@ class PairRacer:
         self.config = config
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         params = self.env.params
+        game = replace(CLOSED_LOOP_GAME, collision=config.collision)
         ego_alphas = {config.alphas(s)[0] for s in STRATEGIES}
         self.egos = {a: GNEMPCAgent(EGO, track=self.env.track, alpha=a, vehicle_params=params,
-                                    time_limit=config.time_limit) for a in ego_alphas}
+                                    time_limit=config.time_limit, config=game) for a in ego_alphas}
         self.opponent = GNEMPCAgent(OPPONENT, track=self.env.track, alpha=config.opponent_alpha,
-                                    vehicle_params=params, time_limit=config.time_limit)
+                                    vehicle_params=params, time_limit=config.time_limit, config=game)
 
     def race(self, job: tuple[int, dict]) -> dict:
         """The record of job ``(index, start)``: the start and each strategy's race summary."""

@@ -14,11 +14,12 @@ left the track; a **crash** is car-car contact, **off-track** is the ego leaving
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from agents import EGO, OPPONENT, AdaptiveGNEAgent, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent, RLDriverAgent
+from agents.base import CLOSED_LOOP_GAME
 
 from ..checks import positive_int
 from ..envs import parallel_env
@@ -156,14 +157,16 @@ AGENT_KINDS = ("gne", "blind", "ibr", "meta", "rl", "adaptive")
 
 
 def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20,
-               best_response=None):
+               best_response=None, collision: str = "exact"):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
     ``ibr`` (iterated best response), ``meta`` (GNE-MPC whose alpha comes from the shipped
     policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told),
     ``rl`` (the shipped learned driver, :data:`agents.rl_driver.DEFAULT_DRIVER`) or ``adaptive``
     (:class:`agents.AdaptiveGNEAgent`: its alpha answers its estimate of the other car's, by its
     default rule or by ``best_response``, ``(opponent alpha, own alpha)`` pairs). The baselines,
-    ``meta``, ``rl`` and ``adaptive`` ignore ``alpha``."""
+    ``meta``, ``rl`` and ``adaptive`` ignore ``alpha``. ``collision``: the collision rows of the
+    ``gne`` and ``adaptive`` agents' game (:class:`~gne_racing_env.racing.game.GameConfig`)."""
+    config = replace(CLOSED_LOOP_GAME, collision=collision)
     if kind == "meta":
         other = OPPONENT if agent_id == EGO else EGO
         return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,
@@ -173,9 +176,9 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
         return RLDriverAgent(agent_id=agent_id, track=track, vehicle_params=vehicle_params)
     if kind == "adaptive":
         return AdaptiveGNEAgent(agent_id, OPPONENT if agent_id == EGO else EGO, track=track,
-                                vehicle_params=vehicle_params, best_response=best_response)
+                                vehicle_params=vehicle_params, best_response=best_response, config=config)
     if kind == "gne":
-        return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params)
+        return GNEMPCAgent(agent_id, track=track, alpha=alpha, vehicle_params=vehicle_params, config=config)
     if kind == "blind":
         return BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params)
     if kind == "ibr":

@@ -15,7 +15,11 @@ stage by stage until one solves. First two stages:
   several: Harker's corner (10, 5) from a cold start at ``alpha = 10`` becomes (5, 9), and
   19 of 300 lane-change starts end on another equilibrium than the interior point's;
 - warm start: semismooth Newton first (a few steps from a nearby solution), then the
-  interior point.
+  interior point. With ``warm_newton_iter`` the first Newton stage stops after that many
+  iterations and the cold order follows (the interior point, then Newton): measured on the
+  racing game with linearized collision rows, where it keeps the solution (1,180 of 1,184
+  replayed warm solves) and cuts p99 from 63 to 22 ms; on the exact rows it moves solutions
+  to another equilibrium, so it is off by default.
 
 Then :data:`FALLBACK_STAGES`: the interior point started with small multipliers, with a
 stronger regularization, semismooth Newton with a monotone line search, the interior point
@@ -39,6 +43,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from ...checks import positive_int
 from .base import Limits, MCPResult, Stage, check_bounds, check_point
 from .interior_point import interior_point
 from .josephy_newton import josephy_newton
@@ -65,6 +70,8 @@ def solve_mcp(
     warm_start: bool = False,
     polish_tol: float = 1e-2,
     first: str = "interior_point",
+    warm_newton_iter: int | None = None,
+    fallbacks: bool = True,
     **options,
 ) -> MCPResult:
     """Solve ``lb <= z <= ub ⟂ F(z)`` from ``z0``.
@@ -75,7 +82,11 @@ def solve_mcp(
     ``max_iter``: total Newton iterations; ``time_limit``: wall time in seconds;
     ``warm_start``: ``z0`` is close to a solution (e.g. a shifted previous solution);
     ``polish_tol``: where ``auto`` hands over from the interior point to Newton;
-    ``first``: ``auto``'s first method from a cold start, ``"interior_point"`` or ``"newton"``.
+    ``first``: ``auto``'s first method from a cold start, ``"interior_point"`` or ``"newton"``;
+    ``warm_newton_iter``: on a warm start, ``auto``'s first Newton stage gives up after this many
+    iterations (``None``: its patience decides), then the cold order runs (module docstring);
+    ``fallbacks``: ``auto`` runs :data:`FALLBACK_STAGES` after its first stages fail (``False``:
+    the caller has a better second attempt, e.g. a cold start of the racing game).
     Extra ``options`` go to the chosen method (for ``auto``: keys prefixed ``ip_``/``newton_``).
     Raises ``ValueError`` on bad bounds, a bad ``z0`` or an unknown method.
     """
@@ -138,10 +149,14 @@ def solve_mcp(
         raise ValueError(f"first must be 'interior_point' or 'newton', got {first!r}")
     newton_first = ("newton", "start", {} if warm_start else {"patience": 10})
     interior_first = ("interior_point", "start", {})
-    if warm_start or first == "newton":
-        stages = [newton_first, interior_first, *FALLBACK_STAGES]
+    if warm_start and warm_newton_iter is not None:
+        stages = [("newton", "start", {"stage_iter": positive_int("warm_newton_iter", warm_newton_iter)}),
+                  interior_first, ("newton", "start", {})]
+    elif warm_start or first == "newton":
+        stages = [newton_first, interior_first]
     else:
-        stages = [interior_first, ("newton", "start", {}), *FALLBACK_STAGES]
+        stages = [interior_first, ("newton", "start", {})]
+    stages += FALLBACK_STAGES if fallbacks else []
     def josephy(start: np.ndarray, variant: dict) -> MCPResult:
         begin = limits.elapsed()
         return ran(josephy_newton(fun, jac, lb, ub, start, **common, **variant), begin)

@@ -146,6 +146,7 @@ def semismooth_newton(
     regularization: float = 0.0,
     linear_solver: str = "auto",
     patience: int = 30,
+    stage_iter: int | None = None,
     verbose: bool = False,
     limits: Limits | None = None,
 ) -> MCPResult:
@@ -161,7 +162,8 @@ def semismooth_newton(
     ``regularization``: always-on ``eta`` of the Newton matrix; ``linear_solver``:
     ``"auto"``, ``"qr"``, ``"dense"`` or ``"superlu"`` (see :mod:`.linalg`); ``patience``:
     iterations without a 10% improvement of the best natural residual before giving up
-    (``"stalled"``); ``verbose``: print one line per iteration.
+    (``"stalled"``); ``stage_iter``: give up (``"stalled"``) after this many iterations
+    (``None``: only ``patience`` and the shared limits stop it); ``verbose``: print one line per iteration.
     A solved ``z`` lies within its bounds exactly.
     """
     if limits is None:  # called directly, not through solve_mcp
@@ -203,6 +205,8 @@ def semismooth_newton(
         stop = limits.exceeded()
         if stop:
             return result(stop, z, F, f"natural residual {nat:.3g} > tol {tol:.3g}")
+        if stage_iter is not None and it >= stage_iter:
+            return result("stalled", z, F, f"natural residual {nat:.3g} after the stage's {stage_iter} iterations")
         if nat < 0.9 * best:
             best, since_best = nat, 0
         elif since_best >= patience:
