@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -53,6 +53,12 @@ CLOSED_LOOP_LANE_MARGIN = 0.03
 #: The racing game as the closed-loop agents play it: the paper's game with the collision
 #: distance :data:`CLOSED_LOOP_D_SAFE` and the edge clearance :data:`CLOSED_LOOP_LANE_MARGIN`.
 CLOSED_LOOP_GAME = GameConfig(d_safe=CLOSED_LOOP_D_SAFE, lane_margin=CLOSED_LOOP_LANE_MARGIN)
+
+
+def closed_loop_config(collision: str = "exact") -> GameConfig:
+    """:data:`CLOSED_LOOP_GAME` with the collision rows ``collision`` (``"exact"`` or ``"linearized"``,
+    :class:`~gne_racing_env.racing.game.GameConfig`; ``ValueError`` for any other)."""
+    return replace(CLOSED_LOOP_GAME, collision=collision)
 
 
 @dataclass

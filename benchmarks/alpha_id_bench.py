@@ -49,12 +49,11 @@ import math
 import os
 import signal
 import time
-from dataclasses import replace
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent, agent_game
-from agents.base import CLOSED_LOOP_GAME
+from agents.base import closed_loop_config
 from agents.alpha_estimator import AlphaEstimator
 from agents.opponents import Opponent, OpponentSpec, sample_opponent
 from gne_racing_env import parallel_env
@@ -189,8 +188,7 @@ class BenchWorker:
 
     def __init__(self, config: dict):
         self.env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=STEPS)
-        game = agent_game(self.env.track, 2, self.env.params,
-                          replace(CLOSED_LOOP_GAME, collision=config.get("collision", "exact")))
+        game = agent_game(self.env.track, 2, self.env.params, closed_loop_config(config.get("collision", "exact")))
         game.mcp.wait_compiled()
         self.ego = GNEMPCAgent(EGO, alpha=1.0, game=game, time_limit=math.inf)
         self.opponent = Opponent(OPPONENT, self.env.track, self.env.params, game=game, time_limit=math.inf)

@@ -25,12 +25,10 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from dataclasses import replace
-
 import numpy as np
 
 from agents import GNEMPCAgent
-from agents.base import CLOSED_LOOP_GAME
+from agents.base import closed_loop_config
 from gne_racing_env.envs.racing_env import parallel_env
 from gne_racing_env.racing.game import COLLISION_MODELS
 from gne_racing_env.racing.scenarios import EXTRA_V_MAX, PAPER_MC_V_MAX, sample_paper_mc_cars
@@ -62,7 +60,7 @@ def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float,
     v_max = tuple(PAPER_MC_V_MAX) + (EXTRA_V_MAX,) * (n_cars - 2)
     env = parallel_env(track=track, n_cars=n_cars, v_max=v_max, max_steps=steps)
     first = GNEMPCAgent("car_0", track=track, n_cars=n_cars, vehicle_params=env.params, planner=planner,
-                        time_limit=time_budget, config=replace(CLOSED_LOOP_GAME, collision=collision))
+                        time_limit=time_budget, config=closed_loop_config(collision))
     first.game.wait_compiled()
     agents = {f"car_{i}": first if i == 0 else
               GNEMPCAgent(f"car_{i}", alpha=1.0, game=first.game, planner=planner, time_limit=time_budget)

@@ -23,12 +23,10 @@ import math
 import time
 from pathlib import Path
 
-from dataclasses import replace
-
 import numpy as np
 
 from agents import GNEMPCAgent
-from agents.base import CLOSED_LOOP_GAME
+from agents.base import closed_loop_config
 from gne_racing_env.envs.racing_env import parallel_env
 from gne_racing_env.games.mcp import ParametricMCP
 from gne_racing_env.racing.game import COLLISION_MODELS
@@ -78,7 +76,7 @@ def replay(path: Path, newton_cap: int | None = None, first: str | None = None) 
     env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX)  # the recorded game's cars
     collision = str(data["collision"]) if "collision" in data.files else "exact"
     game = GNEMPCAgent("car_0", track=env.track, vehicle_params=env.params,
-                       config=replace(CLOSED_LOOP_GAME, collision=collision)).game
+                       config=closed_loop_config(collision)).game
     env.close()
     game.wait_compiled()
     mcp = game.gnep.compiled().mcp

@@ -81,11 +81,10 @@ def test_linearized_collision_rows_race_certified_and_apart(tmp_path):
     """Closed loop with linearized collision rows: every step solves, certifies as an equilibrium
     of the game linearized at its warm start, and plans the cars at least d_safe apart; a
     three-car race runs from the command's entry point."""
-    from dataclasses import replace
-    from agents.base import CLOSED_LOOP_GAME
+    from agents.base import closed_loop_config
     env = make_race_env("L", steps=8)
     start = sample_paper_mc(env.track, np.random.default_rng(11))
-    config = replace(CLOSED_LOOP_GAME, collision="linearized")
+    config = closed_loop_config("linearized")
     ego = GNEMPCAgent("car_0", track=env.track, alpha=0.05, vehicle_params=env.params, time_limit=math.inf,
                       config=config)
     opponent = GNEMPCAgent("car_1", alpha=1.0, game=ego.game, time_limit=math.inf)

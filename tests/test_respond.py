@@ -121,5 +121,13 @@ def test_resume_refuses_another_map(tmp_path):
     run_respond(config, tmp_path, progress=False)
     with pytest.raises(ValueError, match="another seed"):
         run_respond(replace(config, seed=5), tmp_path, progress=False, resume=True)
+    with pytest.raises(ValueError, match="another collision"):
+        run_respond(replace(config, collision="linearized"), tmp_path, progress=False, resume=True)
     with pytest.raises(ValueError, match="cannot resume"):
         run_respond(config, tmp_path / "empty", progress=False, resume=True)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    del saved["config"]["collision"]       # a map from before the option: made with the exact rows
+    (tmp_path / "results.json").write_text(json.dumps(saved))
+    assert run_respond(config, tmp_path, progress=False, resume=True)["complete"]
+    with pytest.raises(ValueError, match="collision"):
+        RespondConfig(collision="convex")

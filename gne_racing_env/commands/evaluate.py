@@ -7,6 +7,7 @@ from pathlib import Path
 
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS
 
+from ..racing.game import COLLISION_MODELS
 from ..study.evaluate import FIXED_ALPHAS, STRATEGIES, EvalConfig, markdown_table, run_evaluation
 from ..study.race import SCENARIOS
 from ..study.runner import BACKENDS
@@ -41,13 +42,16 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
+    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
+                        help="the agents' collision rows: exact (the paper's) or linearized (half-planes)")
 
 
 def _run(args: argparse.Namespace) -> int:
     strategies = tuple(name.strip() for name in args.strategies.split(",") if name.strip())
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
                         strategies=strategies, alphas=tuple(args.alphas), scenario=args.scenario, steps=args.steps,
-                        k=args.k, best_response=args.best_response, price=args.price, bayes=args.bayes)
+                        k=args.k, best_response=args.best_response, price=args.price, bayes=args.bayes,
+                        collision=args.collision)
     check_output_dir(args.out)
     results = run_evaluation(config, args.out, workers=args.workers, backend=args.backend)
     print(markdown_table(results))

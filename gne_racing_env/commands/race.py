@@ -9,14 +9,13 @@ trajectories.
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
 from agents.adaptive import load_best_response, load_response_scores
-from agents.base import CLOSED_LOOP_GAME
+from agents.base import closed_loop_config
 
 from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
@@ -81,7 +80,7 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     else:
         start = sample_paper_mc_cars(env.track, rng, cars)
         first = GNEMPCAgent(EGO, track=env.track, alpha=ego[1], n_cars=cars, vehicle_params=env.params,
-                            config=replace(CLOSED_LOOP_GAME, collision=collision))
+                            config=closed_loop_config(collision))
         agents = {EGO: first, **{name: GNEMPCAgent(name, alpha=opponent[1], game=first.game)
                                  for name in env.possible_agents[1:]}}
     result = run_race(env, agents, start, steps=steps, record=gif is not None)

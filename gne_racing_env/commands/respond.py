@@ -5,6 +5,7 @@ import argparse
 import os
 from pathlib import Path
 
+from ..racing.game import COLLISION_MODELS
 from ..study.respond import DEFAULT_ALPHAS, SCENARIOS, RespondConfig, markdown_table, run_respond
 from ..study.runner import BACKENDS
 from . import Command
@@ -21,6 +22,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/respond"), help="output directory")
+    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
+                        help="the agents' collision rows: exact (the paper's) or linearized (half-planes)")
     parser.add_argument("--resume", action="store_true",
                         help="keep the finished starts of the map in --out (same scenario, seed, steps and alphas; "
                              "--starts may be more) and race the rest")
@@ -29,7 +32,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> int:
     alphas = tuple(args.alphas)
     config = RespondConfig(scenario=args.scenario, starts=args.starts, seed=args.seed, steps=args.steps,
-                           ego_alphas=alphas, opponent_alphas=alphas)
+                           ego_alphas=alphas, opponent_alphas=alphas, collision=args.collision)
     check_output_dir(args.out)
     results = run_respond(config, args.out, workers=args.workers, backend=args.backend, resume=args.resume)
     print(markdown_table(results))

@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import EGO, OPPONENT, AdaptiveGNEAgent, GNEMPCAgent, MetaAlphaAgent
+from agents.base import closed_loop_config
 from agents.adaptive import ResponseScores, load_best_response, load_response_scores
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS, policy_k
 from agents.opponents import ALL_TYPES, Opponent, OpponentSpec, parse_population, sample_opponent
@@ -82,7 +83,9 @@ class EvalConfig:
     ``best_response`` (a response map's ``results.json``, only with ``adaptive``) gives the adaptive
     ego that map's answers (at contact price ``price`` when given), or with ``bayes`` its Bayes
     response to the map's scores at that price (:class:`agents.adaptive.ResponseScores`);
-    ``price`` (wins per contact, >= 0) also adds the priced scores to the results."""
+    ``price`` (wins per contact, >= 0) also adds the priced scores to the results. ``collision``:
+    every GNE game's collision rows, ``"exact"`` or ``"linearized"``
+    (:class:`~gne_racing_env.racing.game.GameConfig`)."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
@@ -97,8 +100,10 @@ class EvalConfig:
     best_response: str | None = None
     price: float | None = None
     bayes: bool = False
+    collision: str = "exact"
 
     def __post_init__(self):
+        closed_loop_config(self.collision)  # ValueError for an unknown collision model
         if self.k is None:
             object.__setattr__(self, "k", policy_k(self.model))
         for name in ("episodes", "steps", "k"):
@@ -197,7 +202,8 @@ class Evaluator:
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         track, params = self.env.track, self.env.params
         # no wall-clock budget: the races do not depend on the machine's load or worker count
-        self.fixed = GNEMPCAgent(EGO, track=track, vehicle_params=params, time_limit=math.inf)
+        self.fixed = GNEMPCAgent(EGO, track=track, vehicle_params=params, time_limit=math.inf,
+                                 config=closed_loop_config(config.collision))
         self.fixed_alphas = {fixed_name(a): a for a in config.alphas}
         self.egos = {name: self._make_ego(name) for name in config.strategies}
         self.opponent = Opponent(OPPONENT, track, params, game=self.fixed.game, time_limit=math.inf)

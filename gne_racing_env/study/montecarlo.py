@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
-from agents.base import CLOSED_LOOP_GAME
+from agents.base import closed_loop_config
 
 from ..checks import positive_float, positive_int
-from ..racing.game import COLLISION_MODELS
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
 from ..racing.track import make_track
 from .plots import plot_starts
@@ -51,8 +50,7 @@ class StudyConfig:
 
     def __post_init__(self):
         positive_int("runs", self.runs)
-        if self.collision not in COLLISION_MODELS:
-            raise ValueError(f"collision must be one of {COLLISION_MODELS}, got {self.collision!r}")
+        closed_loop_config(self.collision)  # ValueError for an unknown collision model
         positive_int("steps", self.steps)
         for name in ("ego_alpha", "opponent_alpha"):
             positive_float(name.replace("_", "-"), getattr(self, name))
@@ -77,7 +75,7 @@ class PairRacer:
         self.config = config
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         params = self.env.params
-        game = replace(CLOSED_LOOP_GAME, collision=config.collision)
+        game = closed_loop_config(config.collision)
         ego_alphas = {config.alphas(s)[0] for s in STRATEGIES}
         self.egos = {a: GNEMPCAgent(EGO, track=self.env.track, alpha=a, vehicle_params=params,
                                     time_limit=config.time_limit, config=game) for a in ego_alphas}

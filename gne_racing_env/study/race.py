@@ -14,12 +14,12 @@ left the track; a **crash** is car-car contact, **off-track** is the ego leaving
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from agents import EGO, OPPONENT, AdaptiveGNEAgent, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent, RLDriverAgent
-from agents.base import CLOSED_LOOP_GAME
+from agents.base import closed_loop_config
 
 from ..checks import positive_int
 from ..envs import parallel_env
@@ -166,7 +166,7 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
     default rule or by ``best_response``, ``(opponent alpha, own alpha)`` pairs). The baselines,
     ``meta``, ``rl`` and ``adaptive`` ignore ``alpha``. ``collision``: the collision rows of the
     ``gne`` and ``adaptive`` agents' game (:class:`~gne_racing_env.racing.game.GameConfig`)."""
-    config = replace(CLOSED_LOOP_GAME, collision=collision)
+    config = closed_loop_config(collision)
     if kind == "meta":
         other = OPPONENT if agent_id == EGO else EGO
         return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,

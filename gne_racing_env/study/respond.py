@@ -37,12 +37,13 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
+from agents.base import closed_loop_config
 
 from ..checks import positive_float, positive_int
 from ..envs import parallel_env
@@ -62,7 +63,8 @@ DEFAULT_ALPHAS = tuple(float(a) for a in np.round(np.logspace(np.log10(0.02), np
 class RespondConfig:
     """What to race: ``starts`` starts of ``scenario`` on ``track`` (seed ``seed``), ``steps``
     closed-loop steps of 0.1 s, every pair of ``ego_alphas x opponent_alphas`` (each must
-    contain 1, the normalized pair being the contact reference)."""
+    contain 1, the normalized pair being the contact reference); ``collision``: the game's
+    collision rows, ``"exact"`` or ``"linearized"`` (:class:`~gne_racing_env.racing.game.GameConfig`)."""
 
     scenario: str = "corner"
     starts: int = 200
@@ -71,8 +73,10 @@ class RespondConfig:
     track: str = "L"
     ego_alphas: tuple[float, ...] = DEFAULT_ALPHAS
     opponent_alphas: tuple[float, ...] = DEFAULT_ALPHAS
+    collision: str = "exact"
 
     def __post_init__(self):
+        closed_loop_config(self.collision)  # ValueError for an unknown collision model
         if self.scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {self.scenario!r}; use one of {', '.join(SCENARIOS)}")
         positive_int("starts", self.starts)
@@ -108,7 +112,8 @@ class CellRacer:
     def __init__(self, config: RespondConfig):
         self.config = config
         self.env = parallel_env(track=config.track, n_cars=2, v_max=config.v_max, max_steps=config.steps)
-        self.ego = GNEMPCAgent(EGO, track=self.env.track, vehicle_params=self.env.params, time_limit=math.inf)
+        self.ego = GNEMPCAgent(EGO, track=self.env.track, vehicle_params=self.env.params, time_limit=math.inf,
+                               config=closed_loop_config(config.collision))
         self.opponent = GNEMPCAgent(OPPONENT, game=self.ego.game, time_limit=math.inf)
 
     def race(self, job: tuple[int, dict]) -> dict:
@@ -227,7 +232,8 @@ def _resumed_records(config: RespondConfig, path: Path, starts: list[dict]) -> l
     except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"cannot resume from {path}: {exc}") from None
     new = {**asdict(config), "ego_alphas": list(config.ego_alphas), "opponent_alphas": list(config.opponent_alphas)}
-    differ = [k for k in new if k != "starts" and old.get(k) != new[k]]
+    made_with = {f.name: f.default for f in fields(RespondConfig)}  # a map older than a field used its default
+    differ = [k for k in new if k != "starts" and old.get(k, made_with.get(k)) != new[k]]
     if differ:
         raise ValueError(f"cannot resume from {path}: its map has another {', '.join(differ)} "
                          f"({', '.join(f'{old.get(k)!r}' for k in differ)})")
