@@ -7,12 +7,11 @@ from pathlib import Path
 
 from agents.meta_alpha import DEFAULT_MODEL, RACE_STEPS
 
-from ..racing.game import COLLISION_MODELS
 from ..study.evaluate import FIXED_ALPHAS, STRATEGIES, EvalConfig, markdown_table, run_evaluation
 from ..study.race import SCENARIOS
 from ..study.runner import BACKENDS
 from . import Command
-from .options import check_output_dir, nonnegative_int, positive_float, positive_int
+from .options import add_collision_argument, check_output_dir, nonnegative_int, positive_float, positive_int
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,8 +41,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
-    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
-                        help="the agents' collision rows: exact (the paper's) or linearized (half-planes)")
+    add_collision_argument(parser)
 
 
 def _run(args: argparse.Namespace) -> int:

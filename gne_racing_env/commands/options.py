@@ -1,12 +1,15 @@
 """What every ``gne-race`` subcommand checks the same way: argparse number types whose messages
-name the option (argparse prefixes them with it), and output paths checked before any work, so
-that a bad path costs one line and exit status 2, never a traceback after the computing."""
+name the option (argparse prefixes them with it), output paths checked before any work, so
+that a bad path costs one line and exit status 2, never a traceback after the computing, and
+the options several subcommands share."""
 from __future__ import annotations
 
 import argparse
 import math
 import os
 from pathlib import Path
+
+from ..racing.game import COLLISION_MODELS
 
 
 def positive_float(text: str) -> float:
@@ -76,3 +79,11 @@ def check_output_file(path: Path, option: str) -> Path:
     if path.exists() and not os.access(path, os.W_OK):
         raise ValueError(f"{option} {path}: the file is not writable")
     return path
+
+
+def add_collision_argument(parser: argparse.ArgumentParser) -> None:
+    """``--collision exact|linearized``: the GNE-MPC agents' collision rows
+    (:class:`~gne_racing_env.racing.game.GameConfig`)."""
+    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
+                        help="the GNE-MPC agents' collision rows: exact (the paper's) or linearized "
+                             "(half-planes, re-linearized every solve: faster)")

@@ -21,11 +21,10 @@ from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
 from ..racing.scenarios import (EXTRA_V_MAX, PAPER_MC_V_MAX, open_track_start_range, sample_paper_mc,
                                 sample_paper_mc_cars)
-from ..racing.game import COLLISION_MODELS
 from ..racing.track import make_track
 from ..study.race import AGENT_KINDS, make_agent, run_race
 from . import Command
-from .options import check_output_file, nonnegative_int, positive_float, positive_int
+from .options import add_collision_argument, check_output_file, nonnegative_int, positive_float, positive_int
 
 
 def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> None:
@@ -52,9 +51,7 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
     parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
                         help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
                              "opponent (GNE-MPC only)")
-    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
-                        help="the GNE-MPC agents' collision rows: exact (the paper's) or linearized "
-                             "(half-planes, re-linearized every solve: faster)")
+    add_collision_argument(parser)
 
 
 def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None,

@@ -5,11 +5,10 @@ import argparse
 import os
 from pathlib import Path
 
-from ..racing.game import COLLISION_MODELS
 from ..study.respond import DEFAULT_ALPHAS, SCENARIOS, RespondConfig, markdown_table, run_respond
 from ..study.runner import BACKENDS
 from . import Command
-from .options import check_output_dir, nonnegative_int, positive_float, positive_int
+from .options import add_collision_argument, check_output_dir, nonnegative_int, positive_float, positive_int
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,8 +21,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="parallel workers")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/respond"), help="output directory")
-    parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
-                        help="the agents' collision rows: exact (the paper's) or linearized (half-planes)")
+    add_collision_argument(parser)
     parser.add_argument("--resume", action="store_true",
                         help="keep the finished starts of the map in --out (same scenario, seed, steps and alphas; "
                              "--starts may be more) and race the rest")

@@ -240,11 +240,9 @@ class RacingGame:
         the exact rows."""
         if self.config.collision != "linearized":
             return {}
-        pos = {}
-        for name, car in self.cars.items():
-            stages = np.asarray(x[name], dtype=float).reshape(self.horizon, STAGE_SIZE)
-            X, Y, _ = self.track.frenet_to_global(stages[:, S], stages[:, E_Y])
-            pos[name] = np.column_stack([X, Y])
+        stages = np.stack([np.asarray(x[name], dtype=float).reshape(self.horizon, STAGE_SIZE) for name in self.players])
+        X, Y, _ = self.track.frenet_to_global(stages[:, :, S], stages[:, :, E_Y])  # one lookup for every car
+        pos = {name: np.stack([X[i], Y[i]], axis=1) for i, name in enumerate(self.players)}
         out = {}
         for pair in self.pairs:
             dp = pos[pair[0]] - pos[pair[1]]
