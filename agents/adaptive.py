@@ -52,6 +52,8 @@ from .gne_mpc import GNEMPCAgent
 
 #: The default clip ``(low, high)`` of the agent's answers.
 ALPHA_BOUNDS = (0.05, 20.0)
+#: The default ``p_other`` above which the opponent counts as not a GNE agent.
+OTHER_THRESHOLD = 0.5
 
 
 class AdaptiveGNEAgent(GNEMPCAgent):
@@ -78,7 +80,7 @@ class AdaptiveGNEAgent(GNEMPCAgent):
     def __init__(self, agent_id: str = EGO, opponent: str = OPPONENT, track: Track | str = "L",
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
                  config: GameConfig = CLOSED_LOOP_GAME, game: RacingGame | None = None, default_alpha: float = 1.0,
-                 alpha_bounds: tuple[float, float] = ALPHA_BOUNDS, other_threshold: float = 0.5,
+                 alpha_bounds: tuple[float, float] = ALPHA_BOUNDS, other_threshold: float = OTHER_THRESHOLD,
                  best_response: "Sequence[tuple[float, float]] | ResponseScores | None" = None,
                  tol: float = 1e-6, time_limit: float = 0.5, estimator_options: dict | None = None):
         super().__init__(agent_id, track=track, alpha=default_alpha, vehicle_params=vehicle_params, config=config,

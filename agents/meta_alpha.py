@@ -16,7 +16,7 @@ The default policy (:data:`DEFAULT_MODEL`, a ``v0`` policy) ships with the packa
 ``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`action_to_alpha`; ``0`` is ``alpha = 1``).
 Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
 
-**Observation**: float32, :data:`OBS_DIMS` entries (16 for ``v0``, 19 for ``v1``); the layout,
+**Observation**: float32, :data:`OBS_DIMS` entries (16 for ``v0``, 20 for ``v1``); the layout,
 units and scaling are documented in :mod:`gne_racing_env.study.alpha_select`.
 """
 from __future__ import annotations
@@ -33,14 +33,14 @@ from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import DT
 
 from .alpha_estimator import AlphaEstimator
-from .base import EGO, OPPONENT
+from .base import EGO, OPPONENT, closed_loop_config
 from .gne_mpc import GNEMPCAgent
 
 ALPHA_MIN, ALPHA_MAX = 0.02, 50.0
 #: Length of the ``v0`` observation (the cars' states only).
 OBS_DIM = 16
 #: Observation lengths by version: ``v1`` adds the estimator's three entries to ``v0``'s.
-OBS_DIMS = {"v0": OBS_DIM, "v1": OBS_DIM + 3}
+OBS_DIMS = {"v0": OBS_DIM, "v1": OBS_DIM + 4}
 #: ``log alpha`` over this is the action scale of :func:`alpha_to_action`: ``[-1, 1]`` over
 #: ``[ALPHA_MIN, ALPHA_MAX]`` (the range is symmetric about 1 in log space).
 LOG_ALPHA_SCALE = math.log(ALPHA_MAX / ALPHA_MIN) / 2
@@ -148,24 +148,27 @@ class AlphaObserver:
 
     def _estimate(self) -> list[float]:
         """The ``v1`` entries: log alpha_hat and its 90% interval's log width, both over
-        :data:`LOG_ALPHA_SCALE`, and ``informative`` (0 or 1)."""
+        :data:`LOG_ALPHA_SCALE`, ``informative`` (0 or 1) and ``p_other``."""
         est = self.estimator
         low, high = est.interval(0.9)
         return [math.log(est.alpha) / LOG_ALPHA_SCALE, math.log(high / low) / LOG_ALPHA_SCALE,
-                float(est.informative)]
+                float(est.informative), est.p_other]
 
 
 def make_observer(version: str, game: RacingGame, ego: str = EGO, opponent: str = OPPONENT,
-                  time_limit: float | None = None) -> AlphaObserver:
+                  time_limit: float | None = None, continuation: bool = False) -> AlphaObserver:
     """The observer of observation ``version`` (a key of :data:`OBS_DIMS`) for ``ego`` on
     ``game``'s track; for ``v1`` with an :class:`AlphaEstimator` of ``opponent`` that shares
-    ``game`` (its replicas' per-solve wall limit ``time_limit`` s; ``None``: the estimator's default)."""
+    ``game`` (its replicas' per-solve wall limit ``time_limit`` s; ``None``: the estimator's default;
+    ``continuation``: the estimator's continuation in alpha, ``v1`` only)."""
     if version not in OBS_DIMS:
         raise ValueError(f"unknown observation version {version!r}; use one of {', '.join(OBS_DIMS)}")
+    if continuation and version != "v1":
+        raise ValueError(f"continuation is an option of the v1 observation's estimator, not of {version}")
     estimator = None
     if version == "v1":
         limit = {} if time_limit is None else {"time_limit": time_limit}
-        estimator = AlphaEstimator(ego, opponent, game=game, **limit)
+        estimator = AlphaEstimator(ego, opponent, game=game, continuation=continuation, **limit)
     return AlphaObserver(game.track, game.dt, ego, opponent, estimator)
 
 
@@ -196,9 +199,15 @@ def training_summary(model_path: str | Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+def trained_with(model_path: str | Path | None, key: str, default):
+    """The setting ``key`` the policy was trained with (its :func:`training_summary`), else
+    ``default`` (no summary, or one written before the setting existed)."""
+    return default if model_path is None else training_summary(model_path).get(key, default)
+
+
 def policy_k(model_path: str | Path | None) -> int:
-    """Race steps per decision the policy was trained with (its :func:`training_summary`), else 1."""
-    return 1 if model_path is None else int(training_summary(model_path).get("k", 1))
+    """Race steps per decision the policy was trained with (:func:`trained_with`), else 1."""
+    return int(trained_with(model_path, "k", 1))
 
 
 class MetaAlphaAgent(GNEMPCAgent):
@@ -211,18 +220,22 @@ class MetaAlphaAgent(GNEMPCAgent):
         track: a :class:`Track` or a built-in name.
         k: steps between alpha decisions (the env's ``k``); default: the ``k`` the policy was
             trained with (:func:`policy_k`).
+        continuation: a ``v1`` policy's estimator option (``AlphaEstimator(continuation=)``);
+            default: the policy's own (:func:`trained_with`), so it observes as in training.
         steps: the race length in steps (the observation's time left is ``1 - t / steps``).
         model: a loaded SB3 model to use instead of ``model_path`` (agents can share one); its
             observation size says which observation it needs (:func:`observation_version`).
-        **kwargs: passed to :class:`GNEMPCAgent` (``vehicle_params``, ``game``, ``time_limit``,
-            ...); a ``v1`` policy's estimator shares the game and the ``time_limit``.
+        **kwargs: passed to :class:`GNEMPCAgent` (``vehicle_params``, ``game``, ``config``,
+            ``time_limit``, ...); a ``v1`` policy's estimator shares the game and the ``time_limit``.
+            Without ``game`` or ``config`` the game has the collision rows the policy was trained on.
 
     ``alphas`` lists the alpha used at every step of the current race; ``observer`` is the
     :class:`AlphaObserver` (``observer.estimator`` the estimator of a ``v1`` policy).
     """
 
     def __init__(self, model_path: str | Path | None = DEFAULT_MODEL, agent_id: str = EGO, track="L",
-                 k: int | None = None, steps: int = RACE_STEPS, opponent: str = OPPONENT, model=None, **kwargs):
+                 k: int | None = None, steps: int = RACE_STEPS, opponent: str = OPPONENT, model=None,
+                 continuation: bool | None = None, **kwargs):
         if "alpha" in kwargs:
             raise ValueError("MetaAlphaAgent takes its alpha from the policy; do not pass alpha")
         if k is None:
@@ -232,9 +245,14 @@ class MetaAlphaAgent(GNEMPCAgent):
             if model_path is None:
                 raise ValueError("give model_path or model")
             model = load_policy(model_path)
+        if "game" not in kwargs and "config" not in kwargs:
+            kwargs["config"] = closed_loop_config(trained_with(model_path, "collision", "exact"))
         super().__init__(agent_id, track=track, alpha=1.0, **kwargs)
         self.model, self.k, self.steps = model, k, steps
-        self.observer = make_observer(observation_version(model), self.game, agent_id, opponent, self.time_limit)
+        if continuation is None:
+            continuation = bool(trained_with(model_path, "continuation", False))
+        self.observer = make_observer(observation_version(model), self.game, agent_id, opponent, self.time_limit,
+                                      continuation=continuation)
         self.alphas: list[float] = []
         self._t = 0
 

@@ -91,10 +91,28 @@ def test_make_observer_versions():
     game = GNEMPCAgent("car_0").game
     v0, v1 = make_observer("v0", game), make_observer("v1", game, time_limit=3.0)
     assert (v0.version, v0.dim, v0.estimator) == ("v0", OBS_DIM, None)
-    assert (v1.version, v1.dim) == ("v1", OBS_DIMS["v1"]) == ("v1", OBS_DIM + 3)
+    assert (v1.version, v1.dim) == ("v1", OBS_DIMS["v1"]) == ("v1", OBS_DIM + 4)
     assert v1.estimator.game is game and v1.estimator.replicas[0].time_limit == 3.0
     with pytest.raises(ValueError, match="unknown observation version"):
         make_observer("v2", game)
+    assert make_observer("v1", game, continuation=True).estimator.continuation
+    with pytest.raises(ValueError, match="continuation is an option of the v1"):
+        make_observer("v0", game, continuation=True)
+
+
+def test_collision_and_continuation_options():
+    e = AlphaSelectEnv(steps=3, version="v1", collision="linearized", continuation=True)
+    assert e.ego.game.config.collision == "linearized" and e.opponent.gne.game is e.ego.game
+    assert e.observer.estimator.continuation and e.observer.estimator.game is e.ego.game
+    e.reset(seed=2)
+    done = False
+    while not done:
+        obs, _, done, _, _ = e.step(np.zeros(1, np.float32))
+    assert np.all(np.isfinite(obs)) and e.ego.stats.solves == 3
+    with pytest.raises(ValueError, match="collision"):
+        AlphaSelectEnv(collision="soft")
+    with pytest.raises(ValueError, match="continuation is an option of the v1"):
+        AlphaSelectEnv(continuation=True)
 
 
 # ---------------------------------------------------------------- opponent population
@@ -142,7 +160,7 @@ def test_registered_and_check_env(env):
 def test_v1_registered_and_check_env(env_v1):
     assert "AlphaSelect-v1" in gymnasium.registry
     check_env(env_v1, skip_render_check=True)
-    assert env_v1.observation_space.shape == (OBS_DIM + 3,) and env_v1.crash_penalty == CRASH_PENALTY_V1
+    assert env_v1.observation_space.shape == (OBS_DIM + 4,) and env_v1.crash_penalty == CRASH_PENALTY_V1
     assert env_v1.observer.estimator.game is env_v1.ego.game  # the estimator shares the ego's game
 
 
@@ -156,7 +174,7 @@ def test_v1_extends_v0_with_the_estimate(env_v1):
     low, high = est.interval(0.9)
     assert obs1[16] == pytest.approx(0.0, abs=1e-6)  # the prior: alpha_hat = 1
     assert obs1[17] == pytest.approx(np.log(high / low) / LOG_ALPHA_SCALE) == pytest.approx(1.80, abs=0.01)
-    assert obs1[18] == 0.0
+    assert obs1[18] == 0.0 and obs1[19] == pytest.approx(est.p_other_prior)
     done, steps = False, 0
     while not done:
         action = np.array([0.5 - steps], np.float32)
@@ -167,7 +185,7 @@ def test_v1_extends_v0_with_the_estimate(env_v1):
         assert r0 - r1 == pytest.approx((CRASH_PENALTY_V1 - CRASH_PENALTY) if info0["crash"] or info0["offtrack"] else 0.0)
         np.testing.assert_allclose(obs1[16:], [np.log(est.alpha) / LOG_ALPHA_SCALE,
                                                np.log(np.divide(*est.interval(0.9)[::-1])) / LOG_ALPHA_SCALE,
-                                               float(est.informative)], rtol=1e-5)
+                                               float(est.informative), est.p_other], rtol=1e-5)
     assert len(est.information) == env_v1.race.steps  # updated after reset and after every race step
     v0.close()
 

@@ -1,6 +1,7 @@
 """gne-race evaluate: held-out cases, the summary arithmetic, the hindsight oracles, paired tests, the CLI."""
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium
@@ -212,6 +213,48 @@ def test_tiny_evaluation_mcnemar_matches_the_wins(tiny):
         assert p["both_win"] + p["only_strategy"] + p["only_reference"] + p["neither"] == 3
     itself = paired_test(records, "adaptive", "adaptive")
     assert itself["p_value"] == 1.0 and itself["only_strategy"] == itself["only_reference"] == 0
+
+
+def test_reuse_copies_the_same_races_and_races_the_rest(tiny, tmp_path):
+    config, results, out = tiny
+    # one more fixed alpha and one more case: alpha=0.05, alpha=1 and adaptive of cases 0-2 are copied
+    more = EvalConfig(model="/nonexistent.zip", episodes=4, seed=5, population="normalized,switching,blind",
+                      strategies=("adaptive",), alphas=(0.05, 1.0, 5.0), scenario=config.scenario, steps=3,
+                      reuse=str(out / "results.json"))
+    assert more.reused_names() == ("adaptive", "alpha=0.05", "alpha=1")
+    reran = run_evaluation(more, tmp_path, progress=False)
+    assert reran["config"]["reuse"] == str(out / "results.json")
+    fresh = run_evaluation(replace(more, reuse=None), tmp_path / "fresh", progress=False)
+    # races are deterministic: the copies equal what racing again gives, the new case is raced
+    assert json.dumps(reran["records"]) == json.dumps(fresh["records"])
+    assert len(reran["records"]) == 4 and "alpha=5" in reran["records"][0]
+
+
+def test_reuse_refuses_other_cases(tiny, tmp_path):
+    config, _, out = tiny
+    kwargs = dict(model="/nonexistent.zip", episodes=3, population="normalized,switching,blind", alphas=(0.05,),
+                  scenario=config.scenario, steps=3, strategies=(), reuse=str(out / "results.json"))
+    with pytest.raises(ValueError, match="has seed = 5, not 6"):
+        EvalConfig(seed=6, **kwargs)
+    with pytest.raises(ValueError, match="has collision = 'exact', not 'linearized'"):
+        EvalConfig(seed=5, collision="linearized", **kwargs)
+    adaptive = {**kwargs, "strategies": ("adaptive",)}
+    assert EvalConfig(seed=5, **adaptive).reused_names() == ("adaptive", "alpha=0.05")
+    # another adaptive option (here the contact price) races adaptive again; the fixed alphas are still copied
+    assert EvalConfig(seed=5, price=1.0, **adaptive).reused_names() == ("alpha=0.05",)
+    answers = tmp_path / "map.json"
+    with pytest.raises(ValueError, match="cannot read"):
+        EvalConfig(seed=5, **{**kwargs, "reuse": str(answers)})
+    answers.write_text("{}")
+    with pytest.raises(ValueError, match="is not a gne-race evaluate results.json"):
+        EvalConfig(seed=5, **{**kwargs, "reuse": str(answers)})
+    # a case whose start differs is an error, not a silent copy
+    tampered = json.loads((out / "results.json").read_text())
+    tampered["records"][1]["start"]["car_0"][0] += 0.1
+    (tmp_path / "tampered.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match="case 1 of .* has another opponent or start"):
+        run_evaluation(EvalConfig(seed=5, **{**kwargs, "reuse": str(tmp_path / "tampered.json")}), tmp_path / "t",
+                       progress=False)
 
 
 def test_cli_needs_no_model_without_meta(tmp_path):

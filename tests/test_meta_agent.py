@@ -115,10 +115,11 @@ def test_imitation_starts_the_policy_at_the_adaptive_rule(envs):
     from train.train_alpha import V0_RANGES, imitate, rule_actions
 
     answers = [(0.1, 5.0), (10.0, 0.05)]   # yield below 0.1, press above 10, log-linear between
-    probe = np.zeros((4, 19), dtype=np.float32)
-    probe[:, 16] = [np.log(0.02) / np.log(50), 0.0, np.log(20.0) / np.log(50), 0.0]
-    probe[:, 18] = [1, 1, 1, 0]
-    expected = [5.0, float(np.exp(np.interp(0.0, np.log([0.1, 10.0]), np.log([5.0, 0.05])))), 0.05, 1.0]
+    probe = np.zeros((5, 20), dtype=np.float32)
+    probe[:, 16] = [np.log(0.02) / np.log(50), 0.0, np.log(20.0) / np.log(50), 0.0, np.log(20.0) / np.log(50)]
+    probe[:, 18] = [1, 1, 1, 0, 1]
+    probe[:, 19] = [0.05, 0.05, 0.05, 0.05, 0.9]  # the last one looks like no GNE agent: alpha 1
+    expected = [5.0, float(np.exp(np.interp(0.0, np.log([0.1, 10.0]), np.log([5.0, 0.05])))), 0.05, 1.0, 1.0]
     np.testing.assert_allclose([action_to_alpha(a) for a in rule_actions(probe, answers)], expected, rtol=1e-9)
     model = PPO("MlpPolicy", envs["v1"], n_steps=8, batch_size=8, seed=0, device="cpu")
     assert imitate(model, answers, seed=0) < 2e-3
@@ -193,3 +194,19 @@ def test_ppo_trains_v1_saves_reloads_replays_and_races(tmp_path, envs):
         runs.append(list(agent.alphas))
     assert len(runs[0]) == result.steps and runs[0] == runs[1]
     assert len(agent.observer.estimator.information) == result.steps - 1  # read every step after the first
+    assert not agent.observer.estimator.continuation and agent.game.config.collision == "exact"
+
+
+def test_v1_trained_with_options_plays_with_them(tmp_path):
+    from train.train_alpha import MODEL_NAME, train
+
+    _, summary = train(steps=8, seed=0, out=tmp_path, n_envs=1, k=1, race_steps=4, progress=False,
+                       subprocess=False, n_steps=8, collision="linearized", continuation=True)
+    assert summary["collision"] == "linearized" and summary["continuation"] is True
+    # the agent plans and observes as the policy was trained, unless told otherwise
+    agent = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=4)
+    assert agent.game.config.collision == "linearized" and agent.observer.estimator.continuation
+    other = MetaAlphaAgent(tmp_path / MODEL_NAME, steps=4, continuation=False, config=agent.game.config)
+    assert not other.observer.estimator.continuation
+    with pytest.raises(ValueError, match="continuation is an option of the v1 estimator"):
+        train(steps=8, seed=0, out=tmp_path / "v0", env="v0", continuation=True)

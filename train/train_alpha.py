@@ -27,9 +27,11 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-from agents.adaptive import ALPHA_BOUNDS, answer_at, load_best_response, log_table
+from agents.adaptive import ALPHA_BOUNDS, OTHER_THRESHOLD, answer_at, load_best_response, log_table
 from agents.meta_alpha import ALPHA_MAX, ALPHA_MIN, LOG_ALPHA_SCALE, RACE_STEPS, alpha_to_action
 from agents.opponents import parse_population
+from agents.base import closed_loop_config
+from gne_racing_env.commands.options import add_collision_argument
 from gne_racing_env.study.alpha_select import DEFAULT_CRASH_PENALTY, crash_penalty_of
 from train.common import (build_callbacks, check_out, default_out, learn_and_save, run_training, say_rounding,
                           whole_updates)
@@ -47,7 +49,8 @@ DECISION_STEPS = 5
 INITIAL_ALPHA = 0.05
 
 
-def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float, env: str = "v1"):
+def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float, env: str = "v1",
+             collision: str = "exact", continuation: bool = False):
     """A thunk building one ``AlphaSelect-<env>`` (imports inside, for the subprocesses)."""
 
     def thunk():
@@ -55,7 +58,7 @@ def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_pe
         import gne_racing_env  # noqa: F401  (registers AlphaSelect-v0 and -v1)
 
         made = gymnasium.make(f"AlphaSelect-{env}", population=population, k=k, steps=steps,
-                              crash_penalty=crash_penalty)
+                              crash_penalty=crash_penalty, collision=collision, continuation=continuation)
         made.reset(seed=seed + rank)
         return made
 
@@ -118,20 +121,21 @@ V0_RANGES = [(-4.0, 4.0), (-1.0, 1.0), (-1.0, 1.0), (0.0, 3.2), (-1.5, 1.5), (-0
 
 
 def rule_actions(obs: np.ndarray, answers) -> np.ndarray:
-    """The adaptive rule's action for v1 observations ``(n, 19)``: alpha 1 (action 0) until the
-    estimate is informative (``obs[:, 18]``), then the answers ``[(opponent alpha, ego alpha)]``
-    at ``alpha_hat`` (``obs[:, 16]``), log-linear between them, clipped to :data:`ALPHA_BOUNDS`;
-    as :meth:`agents.AdaptiveGNEAgent.choose_alpha`, without its "not a GNE agent" test (the
-    policy does not observe ``p_other``)."""
+    """The adaptive rule's action for v1 observations ``(n, 20)``: alpha 1 (action 0) until the
+    estimate is informative (``obs[:, 18]``) or when the opponent looks like no GNE agent
+    (``p_other``, ``obs[:, 19]``, above :data:`~agents.adaptive.OTHER_THRESHOLD`), else the
+    answers ``[(opponent alpha, ego alpha)]`` at ``alpha_hat`` (``obs[:, 16]``), log-linear
+    between them, clipped to :data:`ALPHA_BOUNDS`; as :meth:`agents.AdaptiveGNEAgent.choose_alpha`."""
     answer = answer_at(log_table(answers), np.exp(obs[:, 16] * LOG_ALPHA_SCALE), ALPHA_BOUNDS)
     actions = np.array([alpha_to_action(a) for a in answer])
-    return np.where(obs[:, 18] > 0.5, actions, 0.0)[:, None]
+    return np.where((obs[:, 18] > 0.5) & (obs[:, 19] <= OTHER_THRESHOLD), actions, 0.0)[:, None]
 
 
 def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 0) -> float:
     """Fit the policy's mean action to :func:`rule_actions` (behaviour cloning before PPO), on
     ``samples`` synthetic v1 observations: v0 entries uniform over :data:`V0_RANGES`, log
-    alpha_hat uniform over [-1, 1], widths over [0, 1.8], informative 0 or 1. The v0 entries
+    alpha_hat uniform over [-1, 1], widths over [0, 1.8], informative 0 or 1, p_other 0 or 1
+    (the estimator's is nearly always close to one of them). The v0 entries
     vary so that the fit does not depend on them. Returns the final mean squared error
     (action units)."""
     import torch
@@ -139,7 +143,7 @@ def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 
     rng = np.random.default_rng(seed)
     low, high = np.array(V0_RANGES).T
     obs = np.hstack([rng.uniform(low, high, (samples, len(V0_RANGES))), rng.uniform(-1.0, 1.0, (samples, 1)),
-                     rng.uniform(0.0, 1.8, (samples, 1)), rng.integers(0, 2, (samples, 1))]).astype(np.float32)
+                     rng.uniform(0.0, 1.8, (samples, 1)), rng.integers(0, 2, (samples, 2))]).astype(np.float32)
     target = torch.as_tensor(rule_actions(obs, answers), dtype=torch.float32)
     x = torch.as_tensor(obs)
     policy = model.policy
@@ -157,7 +161,8 @@ def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
           race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float | None = None,
-          env: str = "v1", imitate_answers=None, resume: Path | None = None):
+          env: str = "v1", imitate_answers=None, resume: Path | None = None, collision: str = "exact",
+          continuation: bool = False):
     """Train on ``AlphaSelect-<env>`` and save ``out / alpha_ppo.zip``; returns ``(model, summary dict)``.
 
     ``steps`` is rounded up to whole PPO updates (``n_steps x n_envs``); ``out`` is checked
@@ -167,7 +172,10 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     :data:`~gne_racing_env.study.alpha_select.DEFAULT_CRASH_PENALTY`); ``imitate_answers``
     (``v1`` only): start PPO from the adaptive rule with these ``(opponent alpha, ego alpha)``
     answers instead of ``initial_alpha`` (:func:`imitate`); ``resume``: continue training the
-    policy saved there (its PPO settings; the steps count on from its own) instead of a new one."""
+    policy saved there (its PPO settings; the steps count on from its own) instead of a new one.
+    ``collision`` and ``continuation``: the env's racing game and estimator options
+    (:class:`~gne_racing_env.study.alpha_select.AlphaSelectEnv`); the summary keeps them, and
+    :class:`agents.MetaAlphaAgent` reads ``continuation`` from it."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -183,12 +191,16 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
         raise ValueError("imitating the adaptive rule needs the estimate in the observation: use env v1")
     if resume is not None and imitate_answers is not None:
         raise ValueError("resume continues a trained policy: do not imitate too")
+    closed_loop_config(collision)  # ValueError for an unknown collision model
+    if continuation and env != "v1":
+        raise ValueError("continuation is an option of the v1 estimator: use env v1")
     if resume is not None and not Path(resume).is_file():
         raise ValueError(f"no policy to resume at {resume}")
     hyper = ppo_kwargs(n_envs, n_steps)
     out = check_out(out, MODEL_NAME)
     torch.set_num_threads(1)  # the envs need the cores; the [64, 64] MLP does not
-    thunks = [make_env(i, seed, population, k, race_steps, crash_penalty, env) for i in range(n_envs)]
+    thunks = [make_env(i, seed, population, k, race_steps, crash_penalty, env, collision, continuation)
+              for i in range(n_envs)]
     venv = SubprocVecEnv(thunks) if subprocess and n_envs > 1 else DummyVecEnv(thunks)
     venv = VecMonitor(venv, str(out / "monitor.csv"), info_keywords=("win", "crash", "opponent"))
     imitation = None
@@ -209,7 +221,8 @@ def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: i
     callbacks = build_callbacks(total, out, n_envs, minutes, "alpha_ppo") if progress else None
     summary = {"env": f"AlphaSelect-{env}", "steps_requested": steps, "steps_planned": total, "seed": seed,
                "population": population, "n_envs": n_envs, "k": k, "race_steps": race_steps,
-               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty,
+               "initial_alpha": initial_alpha, "crash_penalty": crash_penalty, "collision": collision,
+               "continuation": bool(continuation),
                "imitated": None if imitate_answers is None else [list(map(float, p)) for p in imitate_answers],
                "imitation_mse": imitation, "resumed_from": None if resume is None else str(resume),
                "steps_before": int(model.num_timesteps)}
@@ -245,6 +258,9 @@ def main(argv=None) -> int:
                                                                    "contact price (wins)")
     parser.add_argument("--resume", type=Path, default=None,
                         help="continue training this saved policy (.zip) for --steps more decisions")
+    add_collision_argument(parser)
+    parser.add_argument("--continuation", action="store_true",
+                        help="v1: the estimator predicts by continuation in alpha (cheaper; the policy keeps it)")
     parser.add_argument("--out", type=Path, default=None, help="run directory (None: a new train/runs/alpha-<time>)")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else default_out("alpha")
@@ -259,7 +275,7 @@ def main(argv=None) -> int:
         return train(args.steps, args.seed, out, args.population, args.n_envs, args.k, args.race_steps,
                      args.minutes, n_steps=args.n_steps, initial_alpha=args.initial_alpha,
                      crash_penalty=args.crash_penalty, env=args.env, imitate_answers=answers,
-                     resume=args.resume)
+                     resume=args.resume, collision=args.collision, continuation=args.continuation)
 
     return run_training("train_alpha", run, out, MODEL_NAME)
 

@@ -42,6 +42,9 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray")
     parser.add_argument("--out", type=Path, default=Path("out/evaluate"), help="output directory")
     add_collision_argument(parser)
+    parser.add_argument("--reuse", type=Path, default=None,
+                        help="a previous evaluation's results.json of the same cases: copy its races of the fixed "
+                             "alphas (and of adaptive, if raced with the same options) instead of racing them again")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -49,7 +52,7 @@ def _run(args: argparse.Namespace) -> int:
     config = EvalConfig(model=str(args.model), episodes=args.episodes, seed=args.seed, population=args.population,
                         strategies=strategies, alphas=tuple(args.alphas), scenario=args.scenario, steps=args.steps,
                         k=args.k, best_response=args.best_response, price=args.price, bayes=args.bayes,
-                        collision=args.collision)
+                        collision=args.collision, reuse=args.reuse)
     check_output_dir(args.out)
     results = run_evaluation(config, args.out, workers=args.workers, backend=args.backend)
     print(markdown_table(results))

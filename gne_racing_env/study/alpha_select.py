@@ -16,7 +16,7 @@ observation and in the default crash penalty; ``v1`` also reads the opponent wit
 ``[ALPHA_MIN, ALPHA_MAX] = [0.02, 50]`` (:func:`agents.meta_alpha.action_to_alpha`; ``0`` is
 ``alpha = 1``). Non-finite actions raise ``ValueError``; finite ones outside ``[-1, 1]`` are clipped.
 
-**Observation** (float32; 16 entries in ``v0``, 19 in ``v1``), built by
+**Observation** (float32; 16 entries in ``v0``, 20 in ``v1``), built by
 :class:`agents.meta_alpha.AlphaObserver` (made by :func:`agents.meta_alpha.make_observer`,
 as :class:`agents.MetaAlphaAgent` makes its own, so a policy sees the same thing in races)::
 
@@ -47,6 +47,9 @@ as :class:`agents.MetaAlphaAgent` makes its own, so a policy sees the same thing
                                                                             prior, 0 when certain
     [18]  informative 1 once a step has told the estimator something        0 or 1
                       (INFORMATIVE_NATS; latches for the race), else 0
+    [19]  p_other     probability that the opponent is not a GNE agent at   in [0, 1]; 0.05 at
+                      all (the estimator's "other" hypothesis: e.g. the     the prior
+                      opponent-blind MPC)
 
 The behaviour entries [10:14] are 0 before the first step.
 
@@ -96,6 +99,7 @@ import numpy as np
 from gymnasium.spaces import Box
 
 from agents import EGO, OPPONENT, GNEMPCAgent
+from agents.base import closed_loop_config
 from agents.meta_alpha import RACE_STEPS, action_to_alpha, make_observer
 from agents.opponents import Opponent, OpponentSpec, parse_population, sample_opponent
 
@@ -138,6 +142,10 @@ class AlphaSelectEnv(gymnasium.Env):
             the version's :data:`DEFAULT_CRASH_PENALTY`).
         version: ``"v0"`` (``AlphaSelect-v0``) or ``"v1"`` (``AlphaSelect-v1``: the estimator's
             entries in the observation).
+        collision: the racing game's collision rows, ``"exact"`` or ``"linearized"``
+            (:class:`~gne_racing_env.racing.game.GameConfig`; linearized races are about twice as fast).
+        continuation: ``v1`` only: the estimator predicts the interacting steps by continuation in
+            alpha (``AlphaEstimator(continuation=True)``, cheaper; see the README's estimator bench).
 
     Attributes: ``observer`` (its ``estimator``: the ``v1`` :class:`agents.AlphaEstimator`).
     """
@@ -146,8 +154,9 @@ class AlphaSelectEnv(gymnasium.Env):
 
     def __init__(self, track: Track | str = "L", k: int = 1, steps: int = RACE_STEPS, population="mixed",
                  v_max=PAPER_MC_V_MAX, render_mode: str | None = None, crash_penalty: float | None = None,
-                 version: str = "v0"):
+                 version: str = "v0", collision: str = "exact", continuation: bool = False):
         self.crash_penalty, self.version = crash_penalty_of(version, crash_penalty), version
+        config = closed_loop_config(collision)  # ValueError for an unknown collision model
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.k, self.steps = positive_int("k", k), positive_int("steps", steps)
@@ -157,10 +166,12 @@ class AlphaSelectEnv(gymnasium.Env):
                                  v_max=v_max, max_steps=self.steps, render_mode=render_mode)
         self.track = self.race.track
         # no wall-clock budget: an episode does not depend on the machine's load
-        self.ego = GNEMPCAgent(EGO, track=self.track, vehicle_params=self.race.params, time_limit=math.inf)
+        self.ego = GNEMPCAgent(EGO, track=self.track, vehicle_params=self.race.params, time_limit=math.inf,
+                               config=config)
         self.opponent = Opponent(OPPONENT, self.track, self.race.params, game=self.ego.game, time_limit=math.inf)
         # the estimator shares the ego's game and, like the agents, has no wall-clock budget
-        self.observer = make_observer(version, self.ego.game, EGO, OPPONENT, time_limit=math.inf)
+        self.observer = make_observer(version, self.ego.game, EGO, OPPONENT, time_limit=math.inf,
+                                      continuation=continuation)
         self.action_space = Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = Box(-np.inf, np.inf, (self.observer.dim,), np.float32)
         self._t, self._done = 0, True

@@ -22,7 +22,11 @@ factor over the opponent's (``< 1`` aggressive, ``1`` normalized, ``> 1`` yieldi
   other strategies have to match without knowing the type).
 
 Races are ``EvalConfig.steps`` steps of 0.1 s with no wall-clock budget (``time_limit=inf``):
-the results do not depend on the machine's load or the worker count.
+the results do not depend on the machine's load or the worker count. That makes them reusable:
+with ``EvalConfig.reuse`` (a previous evaluation's ``results.json`` of the same cases: the fields
+of :data:`CASE_FIELDS` equal, every shared case's opponent and start equal) the races of its fixed
+alphas, and of ``adaptive`` when :data:`ADAPTIVE_FIELDS` are equal too, are copied instead of
+raced; ``meta`` (a policy file can change under the same name) is always raced.
 
 Paired tests (exact McNemar on the wins of the same cases): every strategy against the **best
 single alpha** -- the one fixed alpha with the most wins over all races (ties: the larger mean
@@ -71,6 +75,12 @@ from .stats import mcnemar_exact, mean_ci95, outcome_rates
 STRATEGIES = ("meta", "adaptive")
 #: The default grid of fixed ego alphas.
 FIXED_ALPHAS = (0.02, 0.05, 0.2, 1.0, 5.0, 20.0)
+#: :class:`EvalConfig` fields (with their values in evaluations made before the field existed)
+#: that make two evaluations' cases and races the same, so that one can reuse the other's races.
+CASE_FIELDS = {"seed": None, "population": None, "scenario": "paper_mc", "track": "L", "steps": None,
+               "collision": "exact"}
+#: ... and that the ``adaptive`` strategy's races depend on besides.
+ADAPTIVE_FIELDS = {"best_response": None, "price": None, "bayes": False}
 
 
 @dataclass(frozen=True)
@@ -85,7 +95,9 @@ class EvalConfig:
     response to the map's scores at that price (:class:`agents.adaptive.ResponseScores`);
     ``price`` (wins per contact, >= 0) also adds the priced scores to the results. ``collision``:
     every GNE game's collision rows, ``"exact"`` or ``"linearized"``
-    (:class:`~gne_racing_env.racing.game.GameConfig`)."""
+    (:class:`~gne_racing_env.racing.game.GameConfig`). ``reuse``: a previous evaluation's
+    ``results.json`` whose races of the same cases are copied (module docstring; ``ValueError`` if
+    its cases cannot be the same)."""
 
     model: str = str(DEFAULT_MODEL)
     episodes: int = 100
@@ -101,6 +113,7 @@ class EvalConfig:
     price: float | None = None
     bayes: bool = False
     collision: str = "exact"
+    reuse: str | None = None
 
     def __post_init__(self):
         closed_loop_config(self.collision)  # ValueError for an unknown collision model
@@ -136,6 +149,35 @@ class EvalConfig:
                 raise ValueError("best_response is the adaptive strategy's: race adaptive or drop it")
             object.__setattr__(self, "best_response", str(self.best_response))
             self.answers()
+        if self.reuse is not None:
+            object.__setattr__(self, "reuse", str(self.reuse))
+            self.reused_names()
+
+    def previous(self) -> dict:
+        """The ``reuse`` file's results (``ValueError`` if it is not an evaluation's ``results.json``)."""
+        try:
+            previous = json.loads(Path(self.reuse).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"reuse: cannot read {self.reuse} ({exc})") from None
+        if not isinstance(previous, dict) or "config" not in previous or "records" not in previous:
+            raise ValueError(f"reuse: {self.reuse} is not a gne-race evaluate results.json")
+        return previous
+
+    def reused_names(self) -> tuple[str, ...]:
+        """The raced strategies whose races the ``reuse`` evaluation holds (empty without it);
+        ``ValueError`` when its cases differ from these (a field of :data:`CASE_FIELDS`)."""
+        if self.reuse is None:
+            return ()
+        old = self.previous()["config"]
+        for name, default in CASE_FIELDS.items():
+            if old.get(name, default) != getattr(self, name):
+                raise ValueError(f"reuse: {self.reuse} has {name} = {old.get(name, default)!r}, not "
+                                 f"{getattr(self, name)!r}: its races are not these")
+        names = {fixed_name(a) for a in old.get("alphas", ())}
+        if "adaptive" in old.get("strategies", ()) and all(
+                old.get(name, default) == getattr(self, name) for name, default in ADAPTIVE_FIELDS.items()):
+            names.add("adaptive")
+        return tuple(name for name in self.raced if name in names)
 
     def answers(self) -> list[tuple[float, float]] | ResponseScores | None:
         """The adaptive ego's ``(opponent alpha, ego alpha)`` answers, or with ``bayes`` the map's
@@ -199,6 +241,8 @@ class Evaluator:
 
     def __init__(self, config: EvalConfig):
         self.config = config
+        self.reused = config.reused_names()
+        self.previous = {} if config.reuse is None else {r["index"]: r for r in config.previous()["records"]}
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         track, params = self.env.track, self.env.params
         # no wall-clock budget: the races do not depend on the machine's load or worker count
@@ -226,7 +270,15 @@ class Evaluator:
         self.opponent.set_spec(case.opponent)
         record = {"index": case.index, "opponent": asdict(case.opponent),
                   "start": {a: np.asarray(x).tolist() for a, x in case.start.items()}}
+        previous = self.previous.get(case.index)
+        # (compared as JSON text: the blind opponent's alpha is nan, and a tuple is saved as a list)
+        if previous is not None and any(json.dumps(previous[key], sort_keys=True) != json.dumps(record[key], sort_keys=True)
+                                        for key in ("opponent", "start")):
+            raise ValueError(f"reuse: case {case.index} of {self.config.reuse} has another opponent or start")
         for name in self.config.raced:
+            if previous is not None and name in self.reused and name in previous:
+                record[name] = previous[name]
+                continue
             if name in self.fixed_alphas:
                 self.fixed.alpha = self.fixed_alphas[name]
             ego = self.egos.get(name, self.fixed)
