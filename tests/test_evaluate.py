@@ -88,9 +88,13 @@ def test_summary_rates_oracle_and_pairing(model_path):
     assert res["best_single_alpha"] == 0.1 and "alpha=0.1" not in res["paired_vs_best_single_alpha"]
     p = res["paired_vs_best_single_alpha"]["meta"]
     assert (p["both_win"], p["only_strategy"], p["only_reference"], p["neither"], p["p_value"]) == (2, 1, 0, 1, 1.0)
+    # paired differences per case: 0, 0, +1, 0 -> mean 0.25, standard deviation 0.5
+    assert p["win_difference"] == 0.25
+    assert p["win_difference_ci95"] == pytest.approx([0.25 - 1.96 * 0.5 / 2, 0.25 + 1.96 * 0.5 / 2])
     assert res["geometric_mean_alpha"]["meta"]["blind"] == pytest.approx(2.0)
     table = markdown_table(res)
     assert "| meta | 75.0% |" in table and "| best_fixed | 75.0% |" in table and "McNemar p vs alpha=0.1" in table
+    assert "| +25.0 [-24.0, +74.0] | 1 |" in table  # meta's wins minus alpha=0.1's, then McNemar p
 
 
 def test_cli_end_to_end_and_workers_agree(model_path, tmp_path):

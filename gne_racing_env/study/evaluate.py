@@ -296,10 +296,14 @@ def best_alpha(alphas, records: list[dict]) -> float:
 def paired_test(records: list[dict], name: str, reference: str) -> dict:
     """Exact McNemar test of strategy ``name`` against ``reference`` on the wins of the same cases:
     ``both_win``, ``only_strategy`` (``name`` won, ``reference`` lost), ``only_reference``,
-    ``neither`` and the two-sided ``p_value``."""
-    test = mcnemar_exact([r[name]["win"] for r in records], [r[reference]["win"] for r in records])
+    ``neither``, the two-sided ``p_value``, and the paired win-rate difference ``win_difference``
+    (``name``'s minus ``reference``'s) with its 95% interval ``win_difference_ci95``
+    (:func:`~.stats.mean_ci95` of the per-case differences)."""
+    wins = np.array([[r[name]["win"], r[reference]["win"]] for r in records], dtype=float)
+    test = mcnemar_exact(wins[:, 0], wins[:, 1])
     return {"both_win": test.both_win, "only_strategy": test.only_a, "only_reference": test.only_b,
-            "neither": test.neither, "p_value": test.p_value}
+            "neither": test.neither, "p_value": test.p_value, "win_difference": float(np.mean(wins[:, 0] - wins[:, 1])),
+            "win_difference_ci95": mean_ci95(wins[:, 0] - wins[:, 1])}
 
 
 def summarize(config: EvalConfig, records: list[dict]) -> dict:
@@ -358,8 +362,17 @@ def _p_value(test: dict | None) -> str:
     return "-" if test is None else format(test["p_value"], ".3g")
 
 
+def _difference(test: dict | None) -> str:
+    """A paired win-rate difference with its 95% interval, in points (``-`` for none)."""
+    if test is None:
+        return "-"
+    low, high = test["win_difference_ci95"]
+    return f"{100 * test['win_difference']:+.1f} [{100 * low:+.1f}, {100 * high:+.1f}]"
+
+
 def markdown_table(results: dict) -> str:
-    """Overall and per-opponent-type win rates (Wilson 95%), crash rates, mean gaps, McNemar p-values."""
+    """Overall and per-opponent-type win rates (Wilson 95%), crash rates, mean gaps, McNemar p-values
+    and paired win differences (points) against the best single alpha."""
     c = results["config"]
     single = results["best_single_alpha"]
     vs_meta = "paired_vs_meta" in results
@@ -368,13 +381,15 @@ def markdown_table(results: dict) -> str:
              "(best_fixed): " + ", ".join(f"{t} {a:g}" for t, a in results["best_fixed_alpha"].items())
              + f"; best single alpha in hindsight (most wins over all races, picked on these races): {single:g}", "",
              "| ego strategy | win rate | 95% CI | crash rate | 95% CI | off-track | mean final gap (m) | "
+             f"wins minus {fixed_name(single)} (points, paired, 95% CI) | "
              f"McNemar p vs {fixed_name(single)} |" + (" McNemar p vs meta |" if vs_meta else ""),
-             "|---|---|---|---|---|---|---|---|" + ("---|" if vs_meta else "")]
+             "|---|---|---|---|---|---|---|---|---|" + ("---|" if vs_meta else "")]
     for name, s in results["strategies"].items():
         o = s["overall"]
         row = (f"| {name} | {o['win_rate']:.1%} | [{o['win_ci95'][0]:.1%}, {o['win_ci95'][1]:.1%}] | "
                f"{o['crash_rate']:.1%} | [{o['crash_ci95'][0]:.1%}, {o['crash_ci95'][1]:.1%}] | "
                f"{o['offtrack_rate']:.1%} | {o['mean_final_gap']:+.3f} | "
+               f"{_difference(results['paired_vs_best_single_alpha'].get(name))} | "
                f"{_p_value(results['paired_vs_best_single_alpha'].get(name))} |")
         lines.append(row + (f" {_p_value(results['paired_vs_meta'].get(name))} |" if vs_meta else ""))
     types = results["opponent_types"]
