@@ -39,7 +39,7 @@ from .gne_mpc import GNEMPCAgent
 ALPHA_MIN, ALPHA_MAX = 0.02, 50.0
 #: Length of the ``v0`` observation (the cars' states only).
 OBS_DIM = 16
-#: Observation lengths by version: ``v1`` adds the estimator's three entries to ``v0``'s.
+#: Observation lengths by version: ``v1`` adds the estimator's four entries to ``v0``'s.
 OBS_DIMS = {"v0": OBS_DIM, "v1": OBS_DIM + 4}
 #: ``log alpha`` over this is the action scale of :func:`alpha_to_action`: ``[-1, 1]`` over
 #: ``[ALPHA_MIN, ALPHA_MAX]`` (the range is symmetric about 1 in log space).
