@@ -3,11 +3,15 @@
 ``--env v1`` (the default) trains on ``AlphaSelect-v1`` (the observation includes the opponent
 estimator's reading, crash penalty 10), ``--env v0`` on ``AlphaSelect-v0`` (the shipped
 policy's task); ``MetaAlphaAgent`` tells the two apart by the saved policy's observation size.
-Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv``; one per
-core: a race is CPU-bound, so more workers than cores only share them; ``--n-envs 1`` runs in
-the main process), logs SB3's progress table to ``OUT/progress.csv`` and every episode to
-``OUT/monitor.csv``, shows a tqdm bar (decisions, with the races finished so far),
-saves checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
+Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv``; ``--n-envs 1``
+runs in the main process). The default is two per core of this 2-core machine: the envs step in
+lockstep and one decision costs 10 ms to over a second (the estimator's solves while the cars
+interact), so with one env per core the cores idled 25-40% of the time; with four envs, 15-20%,
+and a PPO update's 1,024 decisions took 107 s on average instead of 137 s (v1, linearized rows
+with continuation, ``train/models/README.md``). The run logs SB3's progress table to
+``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar (decisions,
+with the races finished so far), saves checkpoints to ``OUT/checkpoints/`` and the final policy
+to ``OUT/alpha_ppo.zip``.
 ``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
 rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` defaults to a new
 ``train/runs/alpha-<time>`` and never overwrites a model (the shipped one is in ``train/models``).
@@ -47,6 +51,8 @@ DECISION_STEPS = 5
 #: 1 12.0%, 5 6.0%; train/models/README.md), so PPO learns *departures* from the best
 #: fixed strategy instead of first having to find it from alpha = 1.
 INITIAL_ALPHA = 0.05
+#: Envs (subprocesses) by default: two per core of a 2-core machine (module docstring: why).
+DEFAULT_ENVS = 4
 
 
 def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float, env: str = "v1",
@@ -158,8 +164,8 @@ def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 
     return float(loss.detach())
 
 
-def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = 2, k: int = DECISION_STEPS,
-          race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
+def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = DEFAULT_ENVS,
+          k: int = DECISION_STEPS, race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
           n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float | None = None,
           env: str = "v1", imitate_answers=None, resume: Path | None = None, collision: str = "exact",
           continuation: bool = False):
@@ -239,7 +245,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the envs (env i gets seed + i)")
     parser.add_argument("--population", default="mixed", help="opponent population: mixed, gne, fixed or a "
                                                               "comma-separated list of types")
-    parser.add_argument("--n-envs", type=int, default=2,
+    parser.add_argument("--n-envs", type=int, default=DEFAULT_ENVS,
                         help="parallel envs, one subprocess each (SubprocVecEnv; 1: in this process)")
     parser.add_argument("--k", type=int, default=DECISION_STEPS,
                         help="race steps per alpha decision (alpha held k x 0.1 s)")

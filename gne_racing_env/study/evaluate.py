@@ -272,8 +272,8 @@ class Evaluator:
                   "start": {a: np.asarray(x).tolist() for a, x in case.start.items()}}
         previous = self.previous.get(case.index)
         # (compared as JSON text: the blind opponent's alpha is nan, and a tuple is saved as a list)
-        if previous is not None and any(json.dumps(previous[key], sort_keys=True) != json.dumps(record[key], sort_keys=True)
-                                        for key in ("opponent", "start")):
+        if previous is not None and any(json.dumps(previous[key], sort_keys=True)
+                                        != json.dumps(record[key], sort_keys=True) for key in ("opponent", "start")):
             raise ValueError(f"reuse: case {case.index} of {self.config.reuse} has another opponent or start")
         for name in self.config.raced:
             if previous is not None and name in self.reused and name in previous:
