@@ -90,3 +90,8 @@ def test_race_prints_the_alpha_each_agent_played():
     assert _played(("meta", 0.05), meta) == "meta alpha 0.02-0.08 (geometric mean 0.04, picked by the policy)"
     assert _played(("gne", 0.05), object()) == "gne alpha=0.05"
     assert _played(("rl", 0.05), object()) == "rl" and _played(("blind", 1.0), object()) == "blind"
+
+
+def test_race_meta_model_must_exist(capsys):
+    assert main(["race", "--ego-agent", "meta", "--model", "/nonexistent.zip", "--no-gif", "--steps", "1"]) == 2
+    assert capsys.readouterr().err == "gne-race race: error: no trained alpha policy at /nonexistent.zip\n"

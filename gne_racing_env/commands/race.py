@@ -16,6 +16,7 @@ import numpy as np
 from agents import EGO, OPPONENT, GNEMPCAgent
 from agents.adaptive import load_best_response, load_response_scores
 from agents.base import closed_loop_config
+from agents.meta_alpha import DEFAULT_MODEL
 
 from ..envs.racing_env import parallel_env
 from ..envs.rendering import save_episode
@@ -51,16 +52,20 @@ def _add_race_arguments(parser: argparse.ArgumentParser, demo: bool = False) -> 
     parser.add_argument("--cars", type=int, choices=(2, 3, 4), default=2,
                         help="cars in the race (default 2); with 3 or 4 every car after car_0 is an "
                              "opponent (GNE-MPC only)")
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL,
+                        help="the meta agent's trained alpha policy (.zip; it plans on the collision rows it was "
+                             "trained with)")
     add_collision_argument(parser)
 
 
 def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: int, gif: Path | None,
-                   cars: int = 2, best_response=None, collision: str = "exact") -> int:
+                   cars: int = 2, best_response=None, collision: str = "exact", model=DEFAULT_MODEL) -> int:
     """Race, print the outcome, save the GIF. ``ego``/``opponent`` are ``(kind, alpha)``;
     ``cars``: 2, or 3-4 GNE-MPC cars (every car after ``car_0`` plays ``opponent``), from
     :func:`~gne_racing_env.racing.scenarios.sample_paper_mc_cars`; ``best_response``: the
     ``(opponent alpha, own alpha)`` answers of an ``adaptive`` agent (``None``: its default rule);
-    ``collision``: the GNE-MPC agents' collision rows (``exact`` or ``linearized``)."""
+    ``collision``: the GNE-MPC agents' collision rows (``exact`` or ``linearized``); ``model``: a
+    ``meta`` agent's policy."""
     if cars > 2 and (ego[0], opponent[0]) != ("gne", "gne"):
         raise ValueError(f"--cars {cars} races GNE-MPC agents only (--ego-agent gne --opponent-agent gne)")
     if best_response is not None and "adaptive" not in (ego[0], opponent[0]):
@@ -72,7 +77,7 @@ def race_from_args(track: str, ego: tuple, opponent: tuple, seed: int, steps: in
     rng = np.random.default_rng(seed)
     if cars == 2:
         start = sample_paper_mc(env.track, rng, open_track_start_range(env.track))
-        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps, best_response, collision)
+        agents = {name: make_agent(kind, name, env.track, alpha, env.params, steps, best_response, collision, model)
                   for name, (kind, alpha) in ((EGO, ego), (OPPONENT, opponent))}
     else:
         start = sample_paper_mc_cars(env.track, rng, cars)
@@ -132,7 +137,8 @@ def _run_race(args: argparse.Namespace) -> int:
     else:
         answers = load_best_response(args.best_response, args.price)
     return race_from_args(args.track, (args.ego_agent, args.ego_alpha), (args.opponent_agent, args.opponent_alpha),
-                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars, answers, args.collision)
+                          args.seed, args.steps, None if args.no_gif else args.gif, args.cars, answers, args.collision,
+                          args.model)
 
 
 def _run_demo(args: argparse.Namespace) -> int:

@@ -20,6 +20,7 @@ import numpy as np
 
 from agents import EGO, OPPONENT, AdaptiveGNEAgent, BlindMPCAgent, GNEMPCAgent, IBRAgent, MetaAlphaAgent, RLDriverAgent
 from agents.base import closed_loop_config
+from agents.meta_alpha import DEFAULT_MODEL
 
 from ..checks import positive_int
 from ..envs import parallel_env
@@ -157,10 +158,11 @@ AGENT_KINDS = ("gne", "blind", "ibr", "meta", "rl", "adaptive")
 
 
 def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_params, steps: int = 20,
-               best_response=None, collision: str = "exact"):
+               best_response=None, collision: str = "exact", model=DEFAULT_MODEL):
     """An agent by kind: ``gne`` (GNE-MPC with ``alpha``), ``blind`` (opponent-blind MPC),
-    ``ibr`` (iterated best response), ``meta`` (GNE-MPC whose alpha comes from the shipped
-    policy, :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race length it is told),
+    ``ibr`` (iterated best response), ``meta`` (GNE-MPC whose alpha comes from the policy
+    ``model``, default the shipped :data:`agents.meta_alpha.DEFAULT_MODEL`; ``steps`` is the race
+    length it is told; it plans on the collision rows it was trained with),
     ``rl`` (the shipped learned driver, :data:`agents.rl_driver.DEFAULT_DRIVER`) or ``adaptive``
     (:class:`agents.AdaptiveGNEAgent`: its alpha answers its estimate of the other car's, by its
     default rule or by ``best_response``, ``(opponent alpha, own alpha)`` pairs). The baselines,
@@ -169,7 +171,7 @@ def make_agent(kind: str, agent_id: str, track: Track, alpha: float, vehicle_par
     config = closed_loop_config(collision)
     if kind == "meta":
         other = OPPONENT if agent_id == EGO else EGO
-        return MetaAlphaAgent(agent_id=agent_id, track=track, steps=steps, opponent=other,
+        return MetaAlphaAgent(model, agent_id=agent_id, track=track, steps=steps, opponent=other,
                               vehicle_params=vehicle_params)
 
     if kind == "rl":
