@@ -4,14 +4,14 @@
 estimator's reading, crash penalty 10), ``--env v0`` on ``AlphaSelect-v0`` (the shipped
 policy's task); ``MetaAlphaAgent`` tells the two apart by the saved policy's observation size.
 Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv``; ``--n-envs 1``
-runs in the main process). The default is two per core of this 2-core machine: the envs step in
+runs in the main process). The default is one per core of this 2-core machine. The envs step in
 lockstep and one decision costs 10 ms to over a second (the estimator's solves while the cars
-interact), so with one env per core the cores idled 25-40% of the time; with four envs, 15-20%,
-and a PPO update's 1,024 decisions took 107 s on average instead of 137 s (v1, linearized rows
-with continuation, ``train/models/README.md``). The run logs SB3's progress table to
-``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar (decisions,
-with the races finished so far), saves checkpoints to ``OUT/checkpoints/`` and the final policy
-to ``OUT/alpha_ppo.zip``.
+interact), so the cores idled 25-40% of the time; four envs cut the idle time to 10-20% but not
+the time a PPO update of 1,024 decisions took (147 s against 137 s on average over the first 9
+and 8 updates of the v1 runs in ``train/models/README.md``): more envs than cores only share
+them. The run logs SB3's progress table to ``OUT/progress.csv`` and every episode to
+``OUT/monitor.csv``, shows a tqdm bar (decisions, with the races finished so far), saves
+checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
 ``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
 rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` defaults to a new
 ``train/runs/alpha-<time>`` and never overwrites a model (the shipped one is in ``train/models``).
@@ -51,8 +51,8 @@ DECISION_STEPS = 5
 #: 1 12.0%, 5 6.0%; train/models/README.md), so PPO learns *departures* from the best
 #: fixed strategy instead of first having to find it from alpha = 1.
 INITIAL_ALPHA = 0.05
-#: Envs (subprocesses) by default: two per core of a 2-core machine (module docstring: why).
-DEFAULT_ENVS = 4
+#: Envs (subprocesses) by default: one per core of a 2-core machine (module docstring: why).
+DEFAULT_ENVS = 2
 
 
 def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float, env: str = "v1",
