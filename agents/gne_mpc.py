@@ -46,7 +46,8 @@ class GNEMPCAgent(MPCAgent):
             virtual machine (about 8x slower: during the background compile or with
             ``GNE_RACING_JIT=small``). ``math.inf`` makes the races independent of the machine's
             speed (the Monte Carlo and evaluation studies). The cold start's NLP (IPOPT, median
-            ~15 ms) is not interruptible: the budget is checked before it starts.
+            ~15 ms) stops at the budget too (an iteration callback); the realtime planner's
+            FATROP is not interruptible: the budget is checked before it starts.
         planner: ``"mcp"`` (default: the MCP portfolio from the shifted solution, then a cold
             start) or ``"realtime"`` (:meth:`RacingGame.warm_solve`: capped Newton, then FATROP
             on the weighted-potential NLP; see :meth:`_plan`). Measured (docs/realtime.md):

@@ -33,6 +33,21 @@ def test_time_budget_ends_in_time_limit_and_the_fallback(game):
     assert generous.stats.failures == 0 and generous.stats.time_limits == 0
 
 
+def test_the_cold_starts_ipopt_stops_at_the_time_limit(game):
+    x0 = game.unwrap(sample_paper_mc(game.track, np.random.default_rng(3)))
+    factors = game.alpha_factors("car_0", 0.05)
+    solver = game._potential_nlp()["solver"]  # (its stats say why it ended)
+    stopped = game.cold_start(x0, factors, time_limit=1e-9)
+    assert solver.stats()["return_status"] == "User_Requested_Stop"
+    lane = game.lane_keeping_start(x0)  # what a cold start falls back to
+    assert all(np.array_equal(stopped.x[car], lane.x[car]) for car in game.players)
+    full = game.cold_start(x0, factors, time_limit=math.inf)
+    assert solver.stats()["success"] and not np.array_equal(full.x["car_0"], lane.x["car_0"])
+    # the whole solve: its IPOPT stopped, the MCP stage reports the time limit
+    sol = game.solve(x0, factors=factors, time_limit=1e-9)
+    assert not sol.converged and sol.status == "time_limit"
+
+
 @pytest.mark.parametrize("warm_newton_iter", [racing_game.WARM_NEWTON_ITER, 1])
 def test_realtime_plans_are_certified_equilibria_of_the_reference_planner(warm_newton_iter, monkeypatch):
     """Closed loop with the real-time planner; at every step the MCP portfolio (the reference

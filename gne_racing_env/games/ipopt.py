@@ -5,12 +5,55 @@ game's weighted-potential cold start and the opponent-blind / IBR baselines.
 """
 from __future__ import annotations
 
+import math
+import time
+
 import casadi as ca
 
 
-def ipopt_solver(name: str, nlp: dict, **options) -> ca.Function:
+class Deadline(ca.Callback):
+    """An IPOPT iteration callback that stops the solve once a wall-clock deadline has passed.
+
+    IPOPT then ends with status ``User_Requested_Stop`` (``stats()["success"]`` false) after the
+    iteration in progress. :meth:`start` sets the deadline before each call; ``None`` or ``inf``
+    means none. It reads none of the iterate (every input is empty, so CasADi copies nothing),
+    so one serves any NLP; keep a reference for as long as the solver lives.
+    """
+
+    def __init__(self):
+        ca.Callback.__init__(self)
+        self.deadline = math.inf
+        self.construct("deadline", {})
+
+    def start(self, time_limit: float | None) -> None:
+        """Stop the next solve ``time_limit`` wall seconds from now (``None``: never)."""
+        self.deadline = math.inf if time_limit is None else time.perf_counter() + time_limit
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "stop"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        return [1 if time.perf_counter() > self.deadline else 0]
+
+
+def ipopt_solver(name: str, nlp: dict, deadline: Deadline | None = None, **options) -> ca.Function:
     """``ca.nlpsol(name, "ipopt", nlp)`` printing nothing; ``options`` are IPOPT's own
-    (``tol=1e-8``, ``max_iter=200``, ...), passed as ``ipopt.<option>``."""
+    (``tol=1e-8``, ``max_iter=200``, ...), passed as ``ipopt.<option>``; ``deadline``: a
+    :class:`Deadline` that can stop a solve."""
     opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
             **{f"ipopt.{key}": value for key, value in options.items()}}
+    if deadline is not None:
+        opts["iteration_callback"] = deadline
     return ca.nlpsol(name, "ipopt", nlp, opts)

@@ -49,7 +49,7 @@ import numpy as np
 from ..checks import positive_float, positive_int
 from ..games import GNEP, Solution, factor_matrix
 from ..games.gnep import COLD_DUAL
-from ..games.ipopt import ipopt_solver
+from ..games.ipopt import Deadline, ipopt_solver
 from ..games.jit import BackgroundCompile, compile_functions, jit_mode, library_path
 from ..games.solvers.base import Stage
 from .horizon import E_Y, LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
@@ -325,7 +325,7 @@ class RacingGame:
                            {name: np.full(car.horizon * LANE_ROWS, COLD_DUAL) for name, car in self.cars.items()},
                            np.full(self.gnep.n_shared, COLD_DUAL))
 
-    def cold_start(self, states, factors=None) -> Solution:
+    def cold_start(self, states, factors=None, time_limit: float | None = None) -> Solution:
         """A start for :meth:`solve` when no previous solution exists: the weighted-potential point.
 
         The game is a weighted potential game: ``J_i = phi_i(x^i) + (terms without x^i)`` with
@@ -336,7 +336,8 @@ class RacingGame:
         and the common ``sigma`` equal to the NLP's collision multipliers. So that NLP (IPOPT,
         from the lane-keeping rollouts) yields a primal-dual point at or next to an equilibrium
         of exactly these factors, and the MCP solver only polishes it. Falls back to
-        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails.
+        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails, or is stopped by
+        ``time_limit`` (wall seconds; ``None``: no limit).
         """
         x0 = self.unwrap(states)
         lane = self.lane_keeping_start(x0)
@@ -345,6 +346,7 @@ class RacingGame:
             return lane
         nlp = self._potential_nlp()
         p = np.concatenate([x0[name] for name in self.players] + [a[:, 0]])
+        nlp["deadline"].start(time_limit)
         r = nlp["solver"](x0=np.concatenate([lane.x[name] for name in self.players]), p=p, lbx=nlp["lbx"],
                           ubx=nlp["ubx"], lbg=nlp["lbg"], ubg=nlp["ubg"])
         if not nlp["solver"].stats()["success"]:
@@ -386,8 +388,10 @@ class RacingGame:
         # IPOPT only starts the MCP solver, whose Newton steps converge fast from near a solution:
         # tol 1e-4 and the adaptive barrier update cut its iterations from 16 to 11 (median, L
         # track) for 1-4 more MCP iterations, ~10-20% less CPU per cold solve
+        deadline = Deadline()
         self._potential = {
-            "solver": ipopt_solver("racing_potential", nlp, tol=1e-4, mu_strategy="adaptive", max_iter=200),
+            "solver": ipopt_solver("racing_potential", nlp, deadline, tol=1e-4, mu_strategy="adaptive", max_iter=200),
+            "deadline": deadline,
             "lbx": np.concatenate([car.lb for car in self.cars.values()]),
             "ubx": np.concatenate([car.ub for car in self.cars.values()]),
             "lbg": np.concatenate([np.zeros(h.numel()), np.full(g.numel(), -np.inf)]),
@@ -575,14 +579,17 @@ class RacingGame:
         :data:`WARM_NEWTON_ITER` iterations (it keeps the solution branch there, unlike on the
         exact rows). ``tol``: MCP natural residual (inf-norm); ``fallbacks=False``: ``auto``
         without its fallback stages (for a caller with a better second attempt, e.g. a cold start).
-        A failed solve comes back with ``converged=False`` and a ``status``.
+        ``time_limit``: wall seconds for the whole solve, a cold start's IPOPT included (stopped at
+        the limit). A failed solve comes back with ``converged=False`` and a ``status``.
         """
         x0 = self.unwrap(states)
         start_time, guess = 0.0, initial_guess
         if guess is None:
             start = time.perf_counter()
-            guess = self.cold_start(x0, factors)
+            guess = self.cold_start(x0, factors, time_limit)
             start_time = time.perf_counter() - start
+            if time_limit is not None:  # the cold start's time counts against the limit
+                time_limit = max(time_limit - start_time, 1e-6)
         params = {f"x0_{name}": x0[name] for name in self.players}
         params.update(self.collision_normals(guess.x))
         linearized = self.config.collision == "linearized"
@@ -603,7 +610,8 @@ class RacingGame:
            the result is a GNE of the same factors (certify with :meth:`verify`).
 
         All within ``time_limit`` wall seconds (a stage that would exceed it stops with status
-        ``"time_limit"``; the NLP is not interruptible and starts only with time left). The
+        ``"time_limit"``; FATROP is not interruptible and starts only with time left, IPOPT stops
+        at the limit). The
         result's :attr:`RacingSolution.stages` lists every stage run, and its ``solve_time``
         the whole wall time. For per-row factors step 2 is the MCP portfolio from the
         lane-keeping start.
@@ -622,7 +630,7 @@ class RacingGame:
                             time.perf_counter() - start))
         if guess is None:
             start = time.perf_counter()
-            guess = self.cold_start(x0, factors)
+            guess = self.cold_start(x0, factors, max(time_limit - (start - begin), 1e-6))
             stages.append(Stage("potential_nlp", "start", 0, np.inf, time.perf_counter() - start))
         left = max(time_limit - (time.perf_counter() - begin), 1e-6)
         polished = self.solve(x0, factors=factors, initial_guess=guess, tol=tol, time_limit=left)
