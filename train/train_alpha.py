@@ -7,9 +7,8 @@ Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv
 runs in the main process). The default is one per core of this 2-core machine. The envs step in
 lockstep and one decision costs 10 ms to over a second (the estimator's solves while the cars
 interact), so the cores idled 25-40% of the time; four envs cut the idle time to 10-20% but not
-the time a PPO update of 1,024 decisions took (147 s against 137 s on average over the first 9
-and 8 updates of the v1 runs in ``train/models/README.md``): more envs than cores only share
-them. The run logs SB3's progress table to ``OUT/progress.csv`` and every episode to
+the time a PPO update of 1,024 decisions took (146 s against 137 s on average, the v1 runs of
+``train/models/README.md``): more envs than cores only share them. The run logs SB3's progress table to ``OUT/progress.csv`` and every episode to
 ``OUT/monitor.csv``, shows a tqdm bar (decisions, with the races finished so far), saves
 checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
 ``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
