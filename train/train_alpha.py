@@ -8,9 +8,10 @@ runs in the main process). The default is one per core of this 2-core machine. T
 lockstep and one decision costs 10 ms to over a second (the estimator's solves while the cars
 interact), so the cores idled 25-40% of the time; four envs cut the idle time to 10-20% but not
 the time a PPO update of 1,024 decisions took (146 s against 137 s on average, the v1 runs of
-``train/models/README.md``): more envs than cores only share them. The run logs SB3's progress table to ``OUT/progress.csv`` and every episode to
-``OUT/monitor.csv``, shows a tqdm bar (decisions, with the races finished so far), saves
-checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
+``train/models/README.md``): more envs than cores only share them. The run logs SB3's progress
+table to ``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar
+(decisions, with the races finished so far), saves checkpoints to ``OUT/checkpoints/`` and the
+final policy to ``OUT/alpha_ppo.zip``.
 ``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
 rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` defaults to a new
 ``train/runs/alpha-<time>`` and never overwrites a model (the shipped one is in ``train/models``).
@@ -164,7 +165,8 @@ def imitate(model, answers, samples: int = 8192, epochs: int = 300, seed: int = 
 
 
 def train(steps: int, seed: int, out: Path, population: str = "mixed", n_envs: int = DEFAULT_ENVS,
-          k: int = DECISION_STEPS, race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True, subprocess: bool = True,
+          k: int = DECISION_STEPS, race_steps: int = RACE_STEPS, minutes: float | None = None, progress: bool = True,
+          subprocess: bool = True,
           n_steps: int | None = None, initial_alpha: float = INITIAL_ALPHA, crash_penalty: float | None = None,
           env: str = "v1", imitate_answers=None, resume: Path | None = None, collision: str = "exact",
           continuation: bool = False):

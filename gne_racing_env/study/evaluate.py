@@ -163,12 +163,13 @@ class EvalConfig:
             raise ValueError(f"reuse: {self.reuse} is not a gne-race evaluate results.json")
         return previous
 
-    def reused_names(self) -> tuple[str, ...]:
-        """The raced strategies whose races the ``reuse`` evaluation holds (empty without it);
-        ``ValueError`` when its cases differ from these (a field of :data:`CASE_FIELDS`)."""
+    def reused_names(self, previous: dict | None = None) -> tuple[str, ...]:
+        """The raced strategies whose races the ``reuse`` evaluation holds (empty without it;
+        ``previous``: its :meth:`previous` when already read); ``ValueError`` when its cases
+        differ from these (a field of :data:`CASE_FIELDS`)."""
         if self.reuse is None:
             return ()
-        old = self.previous()["config"]
+        old = (previous or self.previous())["config"]
         for name, default in CASE_FIELDS.items():
             if old.get(name, default) != getattr(self, name):
                 raise ValueError(f"reuse: {self.reuse} has {name} = {old.get(name, default)!r}, not "
@@ -241,8 +242,9 @@ class Evaluator:
 
     def __init__(self, config: EvalConfig):
         self.config = config
-        self.reused = config.reused_names()
-        self.previous = {} if config.reuse is None else {r["index"]: r for r in config.previous()["records"]}
+        previous = None if config.reuse is None else config.previous()  # (read once: it holds every race)
+        self.reused = config.reused_names(previous)
+        self.previous = {} if previous is None else {r["index"]: r for r in previous["records"]}
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
         track, params = self.env.track, self.env.params
         # no wall-clock budget: the races do not depend on the machine's load or worker count
