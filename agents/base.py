@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -90,13 +91,14 @@ class SolveStats:
 
 @dataclass(frozen=True)
 class Plan:
-    """A planner's answer: own ``inputs (N, 2)``, predicted positions ``(N+1, 2)`` per car, status,
-    wall seconds, and the solver stages run (see :attr:`SolveStats.stages`)."""
+    """A planner's answer: own ``inputs (N, 2)``, predicted positions ``(N+1, 2)`` per car (any
+    mapping, e.g. one that computes them when read), status, wall seconds, and the solver stages
+    run (see :attr:`SolveStats.stages`)."""
 
     converged: bool
     status: str
     inputs: np.ndarray
-    positions: dict[str, np.ndarray]
+    positions: Mapping[str, np.ndarray]
     solve_time: float
     stages: tuple = ()
 
@@ -118,9 +120,8 @@ class MPCAgent(ABC):
 
     Attributes:
         agent_id: own car (``car_i``); game: the :class:`RacingGame` that fixes the model
-        (cars, horizon, bounds); stats: :class:`SolveStats`; last_plan: ``{car: (N+1, 2)}``
-        predicted positions of every car from the latest successful plan (for
-        ``env.set_plan``), ``{}`` before the first.
+        (cars, horizon, bounds); stats: :class:`SolveStats`; :attr:`last_plan`: the predicted
+        positions of every car from the latest successful plan.
     """
 
     def __init__(self, agent_id: str, game: RacingGame):
@@ -129,13 +130,13 @@ class MPCAgent(ABC):
         self.agent_id, self.game = agent_id, game
         self.car: CarHorizon = game.cars[agent_id]
         self.stats = SolveStats()
-        self.last_plan: dict[str, np.ndarray] = {}
+        self._shown: Plan | None = None  # the latest successful plan: last_plan's
         self._good: Plan | None = None
         self._age = 0
 
     def reset(self) -> None:
         """Forget the previous plan (a new race); statistics are kept."""
-        self.last_plan, self._good, self._age = {}, None, 0
+        self._shown, self._good, self._age = None, None, 0
         self._forget()
 
     def act(self, states) -> np.ndarray:
@@ -155,8 +156,7 @@ class MPCAgent(ABC):
         self.stats.solve_times.append(plan.solve_time)
         self.stats.stages.append(plan.stages)
         if plan.converged:
-            self._good, self._age = plan, 0
-            self.last_plan = {car: p.copy() for car, p in plan.positions.items()}
+            self._shown, self._good, self._age = plan, plan, 0
             self.stats.record("solved")
             return np.clip(plan.inputs[0], self.car.params.input_low, self.car.params.input_high)
         self.stats.failures += 1
@@ -167,6 +167,14 @@ class MPCAgent(ABC):
             return self._good.inputs[self._age].copy()
         self.stats.record("fallback_brake")
         return self.safe_action(self.game.unwrap(states))
+
+    @property
+    def last_plan(self) -> dict[str, np.ndarray]:
+        """``{car: (N+1, 2)}`` predicted positions (m) of every car from the latest successful plan
+        (for ``env.set_plan``; new arrays, computed when read), ``{}`` before the first."""
+        if self._shown is None:
+            return {}
+        return {car: np.array(p, dtype=float) for car, p in self._shown.positions.items()}
 
     # ------------------------------------------------------------------ checks and safety
     def start_status(self, x: dict[str, np.ndarray]) -> str:

@@ -111,7 +111,7 @@ class BlindMPCAgent(_BestResponseAgent):
         positions = {c: np.vstack([x[c][4:6], predicted[c]]) for c in others}
         positions[self.agent_id] = self._positions(self.agent_id, z, x[self.agent_id])
         status = "solved" if ok else "nlp_failed"
-        return Plan(ok, status, self.game.cars[self.agent_id].trajectory(z, x[self.agent_id])[1], positions, seconds)
+        return Plan(ok, status, self.game.cars[self.agent_id].inputs(z), positions, seconds)
 
 
 class IBRAgent(_BestResponseAgent):
@@ -158,7 +158,7 @@ class IBRAgent(_BestResponseAgent):
             self._previous = {c: z[c] for c in cars if z[c] is not None}
         positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
         if z[me] is not None:
-            inputs = self.game.cars[me].trajectory(z[me], x[me])[1]
+            inputs = self.game.cars[me].inputs(z[me])
         else:
             inputs = np.zeros((self.game.horizon, 2))
         return Plan(ok[me], "solved" if ok[me] else "nlp_failed", inputs, positions, seconds)

@@ -7,7 +7,9 @@ normalized equilibrium, ``> 1`` more yielding). The agent believes every opponen
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+
+import numpy as np
 
 from gne_racing_env.checks import positive_float
 from gne_racing_env.racing.game import GameConfig, RacingGame, RacingSolution
@@ -120,10 +122,26 @@ class GNEMPCAgent(MPCAgent):
             stages += sol.stages
         if sol.converged:
             self.last_solution = sol
-        return Plan(sol.converged, sol.status, sol.inputs[self.agent_id],
-                    {car: sol.positions(car) for car in self.game.players}, time.perf_counter() - begin,
-                    tuple(stages))
+        return Plan(sol.converged, sol.status, sol.inputs[self.agent_id], _PlannedPositions(sol),
+                    time.perf_counter() - begin, tuple(stages))
 
     def _solve(self, x, guess, deadline: float, fallbacks: bool = True) -> RacingSolution:
         return self.game.solve(x, factors=self.factors, initial_guess=guess, tol=self.tol,
                                time_limit=max(deadline - time.perf_counter(), 1e-6), fallbacks=fallbacks)
+
+
+class _PlannedPositions(Mapping):
+    """``{car: (N+1, 2)}`` predicted positions of a solve, computed when read (a race that is not
+    rendered reads none)."""
+
+    def __init__(self, solution: RacingSolution):
+        self._solution = solution
+
+    def __getitem__(self, car: str) -> np.ndarray:
+        return self._solution.positions(car)
+
+    def __iter__(self):
+        return iter(self._solution.game.players)
+
+    def __len__(self) -> int:
+        return len(self._solution.game.players)

@@ -4,7 +4,8 @@ import pytest
 
 from gne_racing_env.racing.contact import ContactModel, bump
 from gne_racing_env.racing import Track, make_track
-from gne_racing_env.racing.scenarios import start_is_clear
+from gne_racing_env.racing.scenarios import _detect, cars_in_contact, start_is_clear
+from gne_racing_env.racing.vehicle import VehicleParams
 
 LENGTH, WIDTH = 0.37, 0.195
 
@@ -99,3 +100,23 @@ def test_start_is_clear(straight):
     assert start_is_clear(straight, [state(2.0, 0.0), state(2.0 + LENGTH + 0.01, 0.0)])
     assert not start_is_clear(straight, [state(2.0, 0.0), state(2.0 + LENGTH - 0.01, 0.0)])
     assert not start_is_clear(straight, [state(2.0, 0.45), state(5.0, 0.0)])  # body over the edge
+
+
+def test_cars_in_contact_skips_pymunk_only_where_the_boxes_cannot_touch():
+    """The circumscribed-circle pre-check agrees with the pymunk boxes on 2,000 random poses,
+    most of them within a car length (where only the boxes decide)."""
+    track = make_track("L")
+    params = VehicleParams()
+    rng = np.random.default_rng(0)
+    touching = 0
+    for _ in range(2000):
+        s, e_y = rng.uniform(0, track.length), rng.uniform(-0.3, 0.3)
+        ds, dy = rng.uniform(-0.6, 0.6), rng.uniform(-0.5, 0.5)
+        rows = []
+        for si, yi, psi in ((s, e_y, rng.uniform(-0.5, 0.5)), (s + ds, e_y + dy, rng.uniform(-0.5, 0.5))):
+            X, Y, _ = track.frenet_to_global(si, yi)
+            rows.append([1.0, psi, si, yi, float(X), float(Y)])
+        expected = bool(_detect(track, rows, [params, params])[1])
+        assert cars_in_contact(track, rows, params) == expected
+        touching += expected
+    assert 100 < touching < 1900

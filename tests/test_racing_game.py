@@ -93,6 +93,17 @@ def test_costs_are_the_papers(l_game):
         assert sol.costs[car] == pytest.approx(expected, abs=1e-9)
 
 
+def test_a_solutions_trajectories_are_computed_when_read_and_equal_each_cars(l_game):
+    sol = l_game.solve(sample_reliability_start(l_game.track, np.random.default_rng(5)))
+    assert not {"states", "inputs", "costs"} & set(vars(sol))  # nothing built before it is read
+    for car, model in l_game.cars.items():
+        states, inputs = model.trajectory(sol.solution.x[car], sol.solution.params[f"x0_{car}"])
+        np.testing.assert_array_equal(sol.states[car], states)  # one lookup for all cars: the same numbers
+        np.testing.assert_array_equal(sol.inputs[car], inputs)
+        np.testing.assert_array_equal(sol.positions(car), states[:, 4:6])
+    assert sol.costs == l_game.gnep.costs(sol.solution)
+
+
 def test_shifted_warm_start_converges_in_a_few_iterations(l_game):
     rng = np.random.default_rng(11)
     start = sample_reliability_start(l_game.track, rng)

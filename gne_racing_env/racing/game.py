@@ -40,7 +40,8 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from contextlib import suppress
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from itertools import combinations
 
 import casadi as ca
@@ -109,19 +110,30 @@ PAPER_GAME = GameConfig()
 class RacingSolution:
     """One solve of a :class:`RacingGame`.
 
-    ``states[car]``: predicted 6-states ``(N+1, 6)`` (row 0 the given state, ``s`` unwrapped
-    as solved, ``X, Y`` from the track); ``inputs[car]``: ``(N, 2)`` ``[a, delta]``;
-    ``costs[car]``: ``J_i`` at the solution; ``solution``: the underlying GNEP
-    :class:`~gne_racing_env.games.Solution` (multipliers, residual, status, MCP time);
-    ``start_time``: seconds spent computing the start (the cold start's NLP), so that
-    ``solve_time`` is the whole wall time of the solve.
+    ``solution``: the underlying GNEP :class:`~gne_racing_env.games.Solution` (multipliers,
+    residual, status, MCP time); ``game``: the game solved; ``start_time``: seconds spent
+    computing the start (the cold start's NLP), so that ``solve_time`` is the whole wall time
+    of the solve. Computed on first access (a closed loop reads only the first input):
+    ``inputs[car]``: ``(N, 2)`` ``[a, delta]``; ``states[car]``: predicted 6-states
+    ``(N+1, 6)`` (row 0 the given state, ``s`` unwrapped as solved, ``X, Y`` from the track);
+    ``costs[car]``: ``J_i`` at the solution.
     """
 
     solution: Solution
-    states: dict[str, np.ndarray]
-    inputs: dict[str, np.ndarray]
-    costs: dict[str, float]
+    game: RacingGame = field(repr=False, compare=False)
     start_time: float = 0.0
+
+    @cached_property
+    def inputs(self) -> dict[str, np.ndarray]:
+        return {name: car.inputs(self.solution.x[name]) for name, car in self.game.cars.items()}
+
+    @cached_property
+    def states(self) -> dict[str, np.ndarray]:
+        return self.game.trajectories(self.solution)
+
+    @cached_property
+    def costs(self) -> dict[str, float]:
+        return self.game.gnep.costs(self.solution)
 
     @property
     def converged(self) -> bool:
@@ -635,15 +647,18 @@ class RacingGame:
         left = max(time_limit - (time.perf_counter() - begin), 1e-6)
         polished = self.solve(x0, factors=factors, initial_guess=guess, tol=tol, time_limit=left)
         stages += polished.solution.stages
-        return RacingSolution(replace(polished.solution, stages=tuple(stages)), polished.states, polished.inputs,
-                              polished.costs, time.perf_counter() - begin - polished.solution.solve_time)
+        return RacingSolution(replace(polished.solution, stages=tuple(stages)), self,
+                              time.perf_counter() - begin - polished.solution.solve_time)
 
     def result(self, sol: Solution, start_time: float = 0.0) -> RacingSolution:
         """A GNEP :class:`Solution` of this game as a :class:`RacingSolution` (trajectories, costs)."""
-        states, inputs = {}, {}
-        for name, car in self.cars.items():
-            states[name], inputs[name] = car.trajectory(sol.x[name], sol.params[f"x0_{name}"])
-        return RacingSolution(sol, states, inputs, self.gnep.costs(sol), start_time)
+        return RacingSolution(sol, self, start_time)
+
+    def trajectories(self, sol: Solution) -> dict[str, np.ndarray]:
+        """Every car's predicted 6-states ``(N+1, 6)`` in a solution (one track lookup for all cars)."""
+        frenet = np.stack([car.frenet_states(sol.x[name], sol.params[f"x0_{name}"]) for name, car in self.cars.items()])
+        X, Y, _ = self.track.frenet_to_global(frenet[:, :, 2], frenet[:, :, 3])  # [v, e_psi, s, e_y]
+        return {name: np.column_stack([frenet[i], X[i], Y[i]]) for i, name in enumerate(self.players)}
 
     def verify(self, solution: RacingSolution, tol: float = 1e-6):
         """Best-response certificate of a solution (see :meth:`GNEP.verify`)."""

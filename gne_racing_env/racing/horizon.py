@@ -165,13 +165,13 @@ class CarHorizon:
         """
         p = self.params
         outside = x[3] - np.clip(x[3], -self.e_y_max, self.e_y_max)
-        delta = np.arctan((p.l_f + p.l_r) * float(self.track.kappa(x[2]))) - gain * (x[1] + outside)
+        delta = np.arctan((p.l_f + p.l_r) * self.track.kappa_theta_scalar(float(x[2]))[0]) - gain * (x[1] + outside)
         return np.clip([a, delta], p.input_low, p.input_high)
 
     def _advance(self, x6: np.ndarray, a: float) -> np.ndarray:
         """One stage ``[u, x_next[:4]]`` of the lane-keeping controller from the 6-state ``x6``."""
         u = self.lane_keeping(x6, a)
-        return np.concatenate([u, self.vehicle.step(x6, u)[FRENET_STATE]])
+        return np.concatenate([u, self.vehicle.step_batch(x6[None, :], u[None, :])[0, FRENET_STATE]])
 
     def lane_keeping_rollout(self, x0: np.ndarray, a: float = 0.0) -> np.ndarray:
         """``z`` of the closed-loop :meth:`lane_keeping` controller from the 6-state ``x0``: a cold start."""
@@ -187,9 +187,17 @@ class CarHorizon:
         last = np.concatenate([z[-STAGE_SIZE + V:], [0.0, 0.0]])
         return np.clip(np.concatenate([z[STAGE_SIZE:], self._advance(last, 0.0)]), self.lb, self.ub)
 
+    def inputs(self, z: np.ndarray) -> np.ndarray:
+        """Inputs ``(N, 2)`` ``[a, delta]`` of a numeric ``z``."""
+        return np.asarray(z, dtype=float).reshape(self.horizon, STAGE_SIZE)[:, A:DELTA + 1].copy()
+
+    def frenet_states(self, z: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """Frenet states ``(N+1, 4)`` ``[v, e_psi, s, e_y]`` of a numeric ``z`` from the state ``x0``."""
+        st = np.asarray(z, dtype=float).reshape(self.horizon, STAGE_SIZE)
+        return np.vstack([np.asarray(x0, dtype=float)[FRENET_STATE], st[:, V:]])
+
     def trajectory(self, z: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(states (N+1, 6), inputs (N, 2))`` of a numeric ``z``; ``X, Y`` from the track."""
-        st = np.asarray(z, dtype=float).reshape(self.horizon, STAGE_SIZE)
-        frenet = np.vstack([np.asarray(x0, dtype=float)[FRENET_STATE], st[:, V:]])
+        frenet = self.frenet_states(z, x0)
         X, Y, _ = self.track.frenet_to_global(frenet[:, 2], frenet[:, 3])
-        return np.column_stack([frenet, X, Y]), st[:, A:DELTA + 1].copy()
+        return np.column_stack([frenet, X, Y]), self.inputs(z)

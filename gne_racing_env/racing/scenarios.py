@@ -51,8 +51,15 @@ def _detect(track: Track, states, params):
 
 def cars_in_contact(track: Track, states, params=VehicleParams()) -> bool:
     """True when two car bodies (oriented ``length x width`` boxes) touch; arguments as
-    :func:`start_is_clear`."""
-    return bool(_detect(track, states, params)[1])
+    :func:`start_is_clear`. Cars whose centres are farther apart than their half-diagonals
+    together cannot touch (the boxes' circumscribed circles): checked first, without pymunk."""
+    rows = np.array(list(states.values()) if isinstance(states, dict) else states, dtype=float)
+    per_car = params if isinstance(params, (list, tuple)) else [params] * len(rows)
+    reach = np.array([0.5 * np.hypot(p.length, p.width) for p in per_car])
+    i, j = np.triu_indices(len(rows), 1)
+    if np.all(np.hypot(*(rows[i, 4:6] - rows[j, 4:6]).T) > reach[i] + reach[j]):
+        return False
+    return bool(_detect(track, rows, per_car)[1])
 
 
 def start_is_clear(track: Track, states, params=VehicleParams()) -> bool:

@@ -142,7 +142,10 @@ class Track:
 
     def heading(self, s) -> np.ndarray:
         """Centre-line heading ``theta(s)`` (rad, from +X, counter-clockwise), continuous along a lap."""
-        _, idx, t = self._locate(s)
+        return self._heading_at(*self._locate(s))
+
+    def _heading_at(self, s_w, idx, t) -> np.ndarray:
+        """:meth:`heading` at a :meth:`_locate` d arc length."""
         k = len(self.segments)
         inside = (idx >= 0) & (idx < k)
         j = np.clip(idx, 0, k - 1)
@@ -151,7 +154,10 @@ class Track:
 
     def centerline(self, s):
         """Centre-line position ``(X, Y)`` (m) at arc length ``s`` (m), vectorized."""
-        s_w, idx, t = self._locate(s)
+        return self._centerline_at(*self._locate(s))
+
+    def _centerline_at(self, s_w, idx, t):
+        """:meth:`centerline` at a :meth:`_locate` d arc length."""
         k = len(self.segments)
         j = np.clip(idx, 0, k - 1)
         kap = self.kappa_seg[j]
@@ -186,8 +192,9 @@ class Track:
     # ------------------------------------------------------------------ frames
     def frenet_to_global(self, s, e_y, e_psi=0.0):
         """Frenet ``(s, e_y, e_psi)`` -> global ``(X, Y, psi)`` (m, m, rad), vectorized."""
-        x, y = self.centerline(s)
-        theta = self.heading(s)
+        located = self._locate(s)
+        x, y = self._centerline_at(*located)
+        theta = self._heading_at(*located)
         e_y = np.asarray(e_y, dtype=float)
         return x - e_y * np.sin(theta), y + e_y * np.cos(theta), theta + np.asarray(e_psi, dtype=float)
 

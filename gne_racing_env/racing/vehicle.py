@@ -196,8 +196,9 @@ class Vehicle:
         # cse: the track lookups of kappa and theta share their wrap and comparisons (-22% ops)
         return ca.Function("vehicle_sim", [x, u, lim], [x_next], ["x", "u", "limits"], ["x_next"], {"cse": True})
 
-    def step_batch(self, x: np.ndarray, u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-        """Advance ``n`` cars of this geometry one step: ``x (n, 6)``, ``u (n, 2)``, ``limits (n, 4)``.
+    def step_batch(self, x: np.ndarray, u: np.ndarray, limits: np.ndarray | None = None) -> np.ndarray:
+        """Advance ``n`` cars of this geometry one step: ``x (n, 6)``, ``u (n, 2)``, ``limits (n, 4)``
+        (``[a_min, a_max, delta_max, v_max]`` per car; default this vehicle's).
 
         No input validation (the env's hot path); use :meth:`step` otherwise. Evaluates the
         batched simulator through a CasADi ``FunctionBuffer`` bound to preallocated arrays
@@ -205,6 +206,8 @@ class Vehicle:
         overhead of argument conversion.
         """
         n = x.shape[0]
+        if limits is None:
+            limits = np.broadcast_to(self._limits, (n, 4))
         slot = self._batched.get(n)
         if slot is None:
             slot = self._batched[n] = BufferedFunction(self._sim.map(n), [(n, 6), (n, 2), (n, 4)], (n, 6))
@@ -227,7 +230,7 @@ class Vehicle:
             raise ValueError(f"expected x (6,) or (n, 6) and u (2,) or (n, 2), got {x.shape} and {u.shape}")
         if not (np.all(np.isfinite(x2)) and np.all(np.isfinite(u2))):
             raise ValueError("state and input must be finite")
-        out = self.step_batch(x2, u2, np.broadcast_to(self._limits, (x2.shape[0], 4)))
+        out = self.step_batch(x2, u2)
         return out[0] if single else out
 
     def discrete_dynamics_casadi(self, substeps: int | None = None) -> ca.Function:

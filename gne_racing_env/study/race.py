@@ -88,8 +88,8 @@ def run_race(env, agents: dict, initial_states: dict, steps: int = 20, record: b
         actions = {}
         for name in env.agents:
             actions[name] = agents[name].act(states)
-            plan = getattr(agents[name], "last_plan", None)
-            if record and plan is not None and name in plan:
+            plan = getattr(agents[name], "last_plan", None) if record else None
+            if plan is not None and name in plan:
                 env.set_plan(name, plan[name])
         _, _, _, _, infos = env.step(actions)
         taken += 1
