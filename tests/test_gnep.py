@@ -186,6 +186,22 @@ def test_warm_start_from_solution_and_dict():
     np.testing.assert_allclose(again.x["P1"], [1 - 1 / 3.1] * 2, atol=1e-9)
 
 
+def test_the_same_problem_twice_is_solved_once_and_nothing_else_is_reused():
+    game = parametric_game()
+    first = game.solve(factors={"P2": 2.0}, params={"target": [2.0, 2.0]}, time_limit=5.0)
+    again = game.solve(factors={"P2": 2.0}, params={"target": [2.0, 2.0]}, time_limit=1.0)
+    assert again is first  # the time limit is not part of the problem
+    # targets (2, 2) beyond the shared row x + y <= 1: sigma = 6 / (a1 + a2), x = 2 - 3 a1 / (a1 + a2)
+    np.testing.assert_allclose(first.x["P1"], [2 - 3 / 3], atol=1e-9)
+    for changed in ({"factors": {"P2": 2.5}}, {"params": {"target": [2.0, 1.9]}}, {"initial_guess": first},
+                    {"tol": 1e-10}, {"method": "interior_point"}):
+        options = {"factors": {"P2": 2.0}, "params": {"target": [2.0, 2.0]}, **changed}
+        assert game.solve(**options) is not first
+    game._last_solve = None
+    fresh = game.solve(factors={"P2": 2.0}, params={"target": [2.0, 2.0]})
+    assert fresh is not first and np.array_equal(fresh.x["P1"], first.x["P1"]) and np.array_equal(fresh.sigma, first.sigma)
+
+
 def test_changing_the_game_rebuilds_and_rejects_stale_warm_starts():
     game = facchinei()
     old = game.solve()

@@ -136,6 +136,7 @@ class GNEP:
         self._shared: list[ca.SX] = []
         self._compiled: _Compiled | None = None
         self._derived: dict = {}  # artefacts built from the declaration (see derived)
+        self._last_solve: tuple | None = None  # (problem, Solution) of the latest converged solve
 
     # ----------------------------------------------------------------- declaration
     @property
@@ -263,6 +264,11 @@ class GNEP:
         never raised; bad input raises ``ValueError``/``KeyError``. ``warm_newton_iter``,
         ``fallbacks``: see :func:`~.solvers.solve_mcp` (a warm start's capped first Newton stage;
         ``auto`` without its fallback stages).
+
+        The same problem twice in a row (the same ``theta``, start and options, e.g. two agents
+        with the same beliefs planning from the same states) is solved once: the second call
+        returns the first's converged :class:`Solution` (the solver is deterministic; the time
+        limit is not part of the problem, and ``solve_time`` is the first call's).
         """
         c = self.compiled()
         theta, fac, par = self._theta(factors, params)
@@ -270,14 +276,19 @@ class GNEP:
         options = {"tol": tol}
         if max_iter is not None:
             options["max_iter"] = max_iter
-        if time_limit is not None:
-            options["time_limit"] = time_limit
         if warm_newton_iter is not None:
             options["warm_newton_iter"] = warm_newton_iter
         if not fallbacks:
             options["fallbacks"] = False
+        problem = (theta, z0, warm, method, tuple(sorted(options.items())), c.mcp.compiled)
+        if self._last_solve is not None and _same_problem(self._last_solve[0], problem):
+            return self._last_solve[1]
+        if time_limit is not None:
+            options["time_limit"] = time_limit
         res = c.mcp.solve(theta, z0=z0, method=method, warm_start=warm, **options)
-        return self._solution(res, fac, par)
+        sol = self._solution(res, fac, par)
+        self._last_solve = (problem, sol) if sol.converged else None
+        return sol
 
     def trace(self, factors_list, params=None, initial_guess=None, **options) -> list[Solution]:
         """Continuation along a sequence of factors; see :func:`gne_racing_env.games.branches.trace`."""
@@ -365,6 +376,7 @@ class GNEP:
     def _invalidate(self) -> None:
         self._compiled = None
         self._derived = {}
+        self._last_solve = None
 
     def _all_symbols(self) -> list[ca.SX]:
         return [p.x for p in self._players.values()] + list(self._params.values())
@@ -484,6 +496,11 @@ class GNEP:
             solve_time=float(res.solve_time), method=str(res.method), stages=tuple(res.stages))
 
 
+
+
+def _same_problem(a: tuple, b: tuple) -> bool:
+    """Whether two solves' ``(theta, z0, warm, method, options, compiled)`` are equal (arrays bitwise)."""
+    return all(np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y for x, y in zip(a, b))
 
 
 def _vector(value, n: int, what: str, broadcast: bool = False) -> np.ndarray:

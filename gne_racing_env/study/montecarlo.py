@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent
-from agents.base import closed_loop_config
+from agents.base import agent_game, closed_loop_config
 
 from ..checks import positive_float, positive_int
 from ..racing.scenarios import PAPER_MC_V_MAX, sample_paper_mc
@@ -69,18 +69,19 @@ def sample_starts(config: StudyConfig) -> list[dict[str, np.ndarray]]:
 
 
 class PairRacer:
-    """Races one start under both strategies; keeps its env and agents between races."""
+    """Races one start under both strategies; keeps its env and agents between races.
+
+    Every agent plays one shared :class:`~gne_racing_env.racing.game.RacingGame`: when the ego
+    and the opponent hold the same beliefs (the normalized pair), each step's game is solved
+    once for both (:meth:`~gne_racing_env.games.GNEP.solve` reuses an identical solve)."""
 
     def __init__(self, config: StudyConfig):
         self.config = config
         self.env = make_race_env(config.track, v_max=config.v_max, steps=config.steps)
-        params = self.env.params
-        game = closed_loop_config(config.collision)
+        game = agent_game(self.env.track, 2, self.env.params, closed_loop_config(config.collision))
         ego_alphas = {config.alphas(s)[0] for s in STRATEGIES}
-        self.egos = {a: GNEMPCAgent(EGO, track=self.env.track, alpha=a, vehicle_params=params,
-                                    time_limit=config.time_limit, config=game) for a in ego_alphas}
-        self.opponent = GNEMPCAgent(OPPONENT, track=self.env.track, alpha=config.opponent_alpha,
-                                    vehicle_params=params, time_limit=config.time_limit, config=game)
+        self.egos = {a: GNEMPCAgent(EGO, alpha=a, game=game, time_limit=config.time_limit) for a in ego_alphas}
+        self.opponent = GNEMPCAgent(OPPONENT, alpha=config.opponent_alpha, game=game, time_limit=config.time_limit)
 
     def race(self, job: tuple[int, dict]) -> dict:
         """The record of job ``(index, start)``: the start and each strategy's race summary."""
