@@ -267,8 +267,9 @@ class GNEP:
 
         The same problem twice in a row (the same ``theta``, start and options, e.g. two agents
         with the same beliefs planning from the same states) is solved once: the second call
-        returns the first's converged :class:`Solution` (the solver is deterministic; the time
-        limit is not part of the problem, and ``solve_time`` is the first call's).
+        returns the first's converged :class:`Solution` (the time limit is not part of the
+        problem; ``solve_time`` is the first call's). A second solve would repeat the first's
+        computation, up to last-bit rounding: numpy's dot products round by memory alignment.
         """
         c = self.compiled()
         theta, fac, par = self._theta(factors, params)
