@@ -263,3 +263,25 @@ def test_results_depend_only_on_the_inputs(game, linear_solver):
     np.testing.assert_array_equal(again.z, first.z)
     assert (again.status, again.iterations, again.residual, again.method) == \
         (first.status, first.iterations, first.residual, first.method)
+
+
+def test_a_singular_newton_system_is_regularized_not_answered_with_the_previous_solution():
+    """CasADi's sparse QR fails on a numerically singular matrix and leaves its outputs as they
+    were; the solve must see the failure (regularization ladder), whatever was solved before."""
+    from gne_racing_env.games.solvers.linalg import NewtonSystem
+
+    full = sp.csc_matrix(np.ones((3, 3)))  # one pattern for both systems
+    regular = sp.csc_matrix(np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 1.0], [0.5, 1.0, 2.0]]))
+    singular = sp.csc_matrix(np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [2.0, 1.0, 3.0]]))  # rank 2
+    b_singular = np.array([1.0, 1.0, 2.0])  # consistent: in the range
+    answers = []
+    for before in (np.array([1.0, 2.0, 3.0]), np.array([-5.0, 0.0, 7.0])):
+        system = NewtonSystem(3, linear_solver="qr")
+        data = system.assemble(lambda z: regular.toarray() * 1.0, np.zeros(3))
+        assert full.nnz == data.size
+        np.testing.assert_allclose(regular @ system.solve(data, before), before, atol=1e-12)
+        x = system.solve(system.assemble(lambda z: singular.toarray() * 1.0, np.zeros(3)), b_singular)
+        assert system.last_eta > 0  # the failure was seen: a regularized solve
+        np.testing.assert_allclose(singular @ x, b_singular, atol=1e-6)
+        answers.append(x)
+    np.testing.assert_array_equal(answers[0], answers[1])  # independent of the previous system

@@ -17,9 +17,10 @@ class BufferedFunction:
     their structural nonzeros in column-major order (shapes default to flat; a row-major
     ``(n, 6)`` array is CasADi's column-major ``(6, n)``; ``out_shape`` shapes the first
     output). ``f(*arrays)`` copies the given leading inputs in, evaluates and returns a copy
-    of the first output; :meth:`all_outputs` returns copies of every output. Inputs not given
-    keep their last values (a parameter set once for many calls). Not thread-safe: one
-    instance owns its buffers.
+    of the first output; :meth:`all_outputs` returns copies of every output. A failed evaluation
+    gives NaN outputs (CasADi would leave the previous ones in place). Inputs not given keep their
+    last values (a parameter set once for many calls). Not thread-safe: one instance owns its
+    buffers.
     """
 
     def __init__(self, fn: ca.Function, in_shapes=None, out_shape=None):
@@ -38,6 +39,9 @@ class BufferedFunction:
         for bound, array in zip(self.inputs, arrays):
             bound[...] = array
         self._evaluate()
+        if self._buffer.ret() != 0:  # a failed evaluation leaves the outputs as they were: never stale values
+            for out in self.outputs:
+                out.fill(np.nan)
 
     def __call__(self, *arrays) -> np.ndarray:
         self._run(arrays)

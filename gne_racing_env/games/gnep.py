@@ -268,8 +268,8 @@ class GNEP:
         The same problem twice in a row (the same ``theta``, start and options, e.g. two agents
         with the same beliefs planning from the same states) is solved once: the second call
         returns the first's converged :class:`Solution` (the time limit is not part of the
-        problem; ``solve_time`` is the first call's). A second solve would repeat the first's
-        computation, up to last-bit rounding: numpy's dot products round by memory alignment.
+        problem; ``solve_time`` is the first call's): a second solve would repeat the first's
+        computation.
         """
         c = self.compiled()
         theta, fac, par = self._theta(factors, params)
@@ -495,8 +495,6 @@ class GNEP:
             factors=fac, params=par, converged=bool(res.converged), status=str(res.status),
             residual=float(res.residual), iterations=int(res.iterations),
             solve_time=float(res.solve_time), method=str(res.method), stages=tuple(res.stages))
-
-
 
 
 def _same_problem(a: tuple, b: tuple) -> bool:

@@ -145,7 +145,7 @@ class Track:
         return self._heading_at(*self._locate(s))
 
     def _heading_at(self, s_w, idx, t) -> np.ndarray:
-        """:meth:`heading` at a :meth:`_locate` d arc length."""
+        """:meth:`heading` from what :meth:`_locate` returns (wrapped s, segment, distance into it)."""
         k = len(self.segments)
         inside = (idx >= 0) & (idx < k)
         j = np.clip(idx, 0, k - 1)
@@ -157,7 +157,7 @@ class Track:
         return self._centerline_at(*self._locate(s))
 
     def _centerline_at(self, s_w, idx, t):
-        """:meth:`centerline` at a :meth:`_locate` d arc length."""
+        """:meth:`centerline` from what :meth:`_locate` returns (wrapped s, segment, distance into it)."""
         k = len(self.segments)
         j = np.clip(idx, 0, k - 1)
         kap = self.kappa_seg[j]

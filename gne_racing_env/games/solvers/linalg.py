@@ -73,10 +73,14 @@ class _CasadiQR:
         self._buf.set_res(1, memoryview(self._r))
 
     def __call__(self, data: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
-        """``(x, ||A x - b||_inf)`` for ``A`` given by its nonzeros ``data`` (original order)."""
+        """``(x, ||A x - b||_inf)`` for ``A`` given by its nonzeros ``data`` (original order);
+        ``(nan, inf)`` when the factorization fails (a numerically singular ``A``: CasADi then
+        leaves the outputs as they were, i.e. the previous system's solution and residual)."""
         self._a[:] = data[self.nzmap]
         self._b[:] = b[self.perm]
         self._eval()
+        if self._buf.ret() != 0:
+            return np.full(self._x.size, np.nan), float("inf")
         x = np.empty_like(self._x)
         x[self.perm] = self._x
         return x, float(self._r[0])
