@@ -388,16 +388,18 @@ class AlphaEstimator:
         k = len(predictions)
         u = np.clip(predictions, self._low, self._high)
         u_other = self.posterior @ u
-        inputs = np.vstack([u, u_other[None, :]])
+        # each distinct input simulated once (grid points often share one: a gated step, nearest fills)
+        inputs, row = np.unique(np.vstack([u, u_other[None, :]]), axis=0, return_inverse=True)
         m = len(inputs)
         steps = np.concatenate([inputs, inputs + [_FD_STEP[0], 0.0], inputs + [0.0, _FD_STEP[1]]])
         nxt = self._sim.step(np.tile(prev, (3 * m, 1)), steps)
         base = nxt[:m][:, _COMPARED]
         jac = np.stack([(nxt[m:2 * m][:, _COMPARED] - base) / _FD_STEP[0],
-                        (nxt[2 * m:][:, _COMPARED] - base) / _FD_STEP[1]], axis=2)  # (m, 4, 2)
+                        (nxt[2 * m:][:, _COMPARED] - base) / _FD_STEP[1]], axis=2)[row]  # (k + 1, 4, 2)
         residual = observed[_COMPARED] - base
         residual[:, 2] = [self.game.track.signed_gap(observed[2], s) if self.game.track.closed else observed[2] - s
                           for s in base[:, 2]]
+        residual = residual[row]
         q = np.concatenate([np.repeat(self._q[None], k, axis=0), self._q_other[None]])
         cov = self._r + jac @ q @ jac.transpose(0, 2, 1)
         sol = np.linalg.solve(cov, residual[:, :, None])[:, :, 0]
