@@ -32,7 +32,10 @@ Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid
   ~15 ms for a replica's solve from its own shifted history, the same first steering within
   3 mrad in 88% of the grid points (the rest mostly at alphas 20 and 50, on other solution
   branches). The replica at the right alpha is then no longer the opponent's own computation
-  unless it is the seed.
+  unless it is the seed. Without a reference, when the most probable replica cannot plan (it
+  falls back), every grid point predicts its fallback input and the step carries no information:
+  one solve per replica from its own history cost up to ~6 s on such a step (a training race
+  against the blind MPC, every replica at its 0.5 s limit).
 - **Likelihood**. Each predicted input is pushed through the simulator step
   (:meth:`~gne_racing_env.racing.vehicle.Vehicle.step`, the env's 10-sub-step RK4, with its
   input and speed clipping) from the previous observed state and compared with the observed
@@ -314,6 +317,10 @@ class AlphaEstimator:
             chained = self._continue(pilot.project(prev), sol, self.log_grid[first], need)
             chained[first] = u[first]
             return self._nearest(chained)
+        if self.continuation and planned and pilot.stats.last_status != "solved":
+            # the pilot fell back: every grid point predicts its input (the step tells nothing
+            # about alpha) instead of one solve per replica from its own history
+            return np.tile(u[first], (len(self.replicas), 1))
         for k, replica in enumerate(self.replicas):
             if k == first:
                 continue
