@@ -38,10 +38,15 @@ def _contact_model(track: Track, sizes: tuple) -> ContactModel:
     return ContactModel(track, sizes)
 
 
+def _rows(states, params) -> tuple[np.ndarray, list]:
+    """The cars' 6-states as rows and one :class:`VehicleParams` per car (arguments as :func:`start_is_clear`)."""
+    rows = np.array(list(states.values()) if isinstance(states, dict) else states, dtype=float)
+    return rows, params if isinstance(params, (list, tuple)) else [params] * len(rows)
+
+
 def _detect(track: Track, states, params):
     """``(6-state rows, car-car contacts, boundary touches)`` of the car bodies (pymunk boxes)."""
-    rows = np.array(list(states.values()) if isinstance(states, dict) else states, dtype=float)
-    per_car = params if isinstance(params, (list, tuple)) else [params] * len(rows)
+    rows, per_car = _rows(states, params)
     model = _contact_model(track, tuple((p.length, p.width) for p in per_car))
     psi = track.heading(rows[:, 2]) + rows[:, 1]
     model.set_poses(rows[:, 4], rows[:, 5], psi)
@@ -53,8 +58,7 @@ def cars_in_contact(track: Track, states, params=VehicleParams()) -> bool:
     """True when two car bodies (oriented ``length x width`` boxes) touch; arguments as
     :func:`start_is_clear`. Cars whose centres are farther apart than their half-diagonals
     together cannot touch (the boxes' circumscribed circles): checked first, without pymunk."""
-    rows = np.array(list(states.values()) if isinstance(states, dict) else states, dtype=float)
-    per_car = params if isinstance(params, (list, tuple)) else [params] * len(rows)
+    rows, per_car = _rows(states, params)
     reach = np.array([0.5 * np.hypot(p.length, p.width) for p in per_car])
     i, j = np.triu_indices(len(rows), 1)
     if np.all(np.hypot(*(rows[i, 4:6] - rows[j, 4:6]).T) > reach[i] + reach[j]):
