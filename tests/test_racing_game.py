@@ -192,6 +192,20 @@ def test_smoothed_curvature_equals_the_track_away_from_joins():
     assert mid == pytest.approx(track.kappa_seg[1] / 2, abs=1e-6)
 
 
+def test_an_infeasible_start_is_reported_at_once_not_searched(straight_game):
+    """Cars 0.2 m apart side by side (d_safe 0.4 m) cannot separate within one step: the cold
+    start's NLP is infeasible, and the solve says so without running the MCP portfolio (which,
+    run anyway from the lane-keeping start, fails too)."""
+    track = straight_game.track
+    overlapping = {"car_0": frenet_state(track, 1.0, 1.0, 0.0), "car_1": frenet_state(track, 1.0, 1.0, 0.2)}
+    sol = straight_game.solve(overlapping)
+    assert not sol.converged and sol.status == "infeasible"
+    assert [(s.method, s.status) for s in sol.stages] == [("potential_nlp", "infeasible")]
+    assert sol.inputs["car_0"].shape == (straight_game.horizon, 2)   # the lane-keeping start's inputs
+    searched = straight_game.solve(overlapping, initial_guess=straight_game.lane_keeping_start(overlapping))
+    assert not searched.converged and len(searched.stages) > 3
+
+
 def test_bad_input_is_rejected(straight_game):
     track = straight_game.track
     good = {"car_0": frenet_state(track, 1.0, 1.0, 0.1), "car_1": frenet_state(track, 1.0, 0.0, -0.1)}

@@ -9,6 +9,7 @@ import scipy.sparse as sp
 from gne_racing_env.games.mcp import ParametricMCP
 from gne_racing_env.games.solvers import (MCPResult, interior_point, josephy_newton, natural_residual,
                                           semismooth_newton, solve_mcp)
+from gne_racing_env.games.solvers.auto import FALLBACK_STAGES
 from gne_racing_env.games.solvers.josephy_newton import LinearMCP
 from gne_racing_env.games.solvers.problems import infeasible_mcp, interacting_game, path_lcp, random_monotone_lcp
 
@@ -96,6 +97,20 @@ def test_infeasible_problem_fails_honestly_and_quickly(method):
     res = infeasible_mcp().solve(method=method, time_limit=5.0)
     assert not res.converged and res.status in ("diverged", "stalled", "max_iterations")
     assert res.residual > 1e-3 and time.perf_counter() - start < 5.0
+
+
+def test_a_failed_capped_warm_start_goes_on_to_the_fallbacks_not_to_an_uncapped_newton():
+    """``warm_newton_iter``: capped Newton, then the interior point; then (with fallbacks) the
+    first fallback stage at once, no uncapped Newton from the same start in between."""
+    mcp = infeasible_mcp()
+    alone = mcp.solve(z0=[1.0, 1.0, 1.0], warm_start=True, warm_newton_iter=3, fallbacks=False)
+    assert not alone.converged
+    assert [(s.method, s.iterations) for s in alone.stages][:1] == [("semismooth_newton", 3)]
+    assert [s.method for s in alone.stages[1:]] == ["interior_point"]
+    full = mcp.solve(z0=[1.0, 1.0, 1.0], warm_start=True, warm_newton_iter=3)
+    method = {"newton": "semismooth_newton", "josephy": "josephy_newton"}
+    assert [s.method for s in full.stages] == ["semismooth_newton", "interior_point"] + [
+        method.get(kind, kind) for kind, _, _ in FALLBACK_STAGES]
 
 
 def test_infeasible_problem_is_diagnosed_by_the_interior_point():

@@ -22,7 +22,7 @@ rebuilds it (and a :class:`Solution` of the old layout can no longer warm-start)
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -290,6 +290,16 @@ class GNEP:
         sol = self._solution(res, fac, par)
         self._last_solve = (problem, sol) if sol.converged else None
         return sol
+
+    def unsolved(self, point: Solution, status: str, factors: FactorSpec | None = None,
+                 params: Mapping | None = None, stages: tuple = (), solve_time: float = 0.0) -> Solution:
+        """``point`` reported as a failed solve (``converged=False``, ``status``) of these factors
+        and params, without running the solver: for a caller that already knows no solve can
+        succeed, e.g. a start NLP that proved the constraints infeasible. ``stages``: what ran."""
+        _, fac, par = self._theta(factors, params)
+        return replace(point, multipliers={n: fac[n] * point.sigma for n in self.players}, factors=fac, params=par,
+                       converged=False, status=status, residual=np.inf, iterations=0, solve_time=solve_time,
+                       method="none", stages=tuple(stages))
 
     def trace(self, factors_list, params=None, initial_guess=None, **options) -> list[Solution]:
         """Continuation along a sequence of factors; see :func:`gne_racing_env.games.branches.trace`."""

@@ -349,7 +349,11 @@ class RacingGame:
         from the lane-keeping rollouts) yields a primal-dual point at or next to an equilibrium
         of exactly these factors, and the MCP solver only polishes it. Falls back to
         :meth:`lane_keeping_start` for per-row factors or when IPOPT fails, or is stopped by
-        ``time_limit`` (wall seconds; ``None``: no limit).
+        ``time_limit`` (wall seconds; ``None``: no limit). When IPOPT finds the NLP infeasible
+        (its constraints are the game's, with the exact collision rows, whose feasible set holds
+        the linearized rows'), that start comes back with ``status="infeasible"``, and
+        :meth:`solve` reports it without running the MCP solver: measured in closed-loop races,
+        the MCP portfolio solved 1 of 17 such starts, after ~0.3-0.6 s each.
         """
         x0 = self.unwrap(states)
         lane = self.lane_keeping_start(x0)
@@ -361,8 +365,9 @@ class RacingGame:
         nlp["deadline"].start(time_limit)
         r = nlp["solver"](x0=np.concatenate([lane.x[name] for name in self.players]), p=p, lbx=nlp["lbx"],
                           ubx=nlp["ubx"], lbg=nlp["lbg"], ubg=nlp["ubg"])
-        if not nlp["solver"].stats()["success"]:
-            return lane
+        stats = nlp["solver"].stats()
+        if not stats["success"]:
+            return replace(lane, status="infeasible") if stats["return_status"] == "Infeasible_Problem_Detected" else lane
         return self._kkt_point(np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1), a[:, 0])
 
     def _kkt_point(self, x: np.ndarray, lam: np.ndarray, a: np.ndarray) -> Solution:
@@ -592,7 +597,8 @@ class RacingGame:
         exact rows). ``tol``: MCP natural residual (inf-norm); ``fallbacks=False``: ``auto``
         without its fallback stages (for a caller with a better second attempt, e.g. a cold start).
         ``time_limit``: wall seconds for the whole solve, a cold start's IPOPT included (stopped at
-        the limit). A failed solve comes back with ``converged=False`` and a ``status``.
+        the limit). A failed solve comes back with ``converged=False`` and a ``status``; a cold
+        start whose NLP IPOPT found infeasible (:meth:`cold_start`) with ``"infeasible"`` at once.
         """
         x0 = self.unwrap(states)
         start_time, guess = 0.0, initial_guess
@@ -604,6 +610,9 @@ class RacingGame:
                 time_limit = max(time_limit - start_time, 1e-6)
         params = {f"x0_{name}": x0[name] for name in self.players}
         params.update(self.collision_normals(guess.x))
+        if initial_guess is None and guess.status == "infeasible":
+            ran = (Stage("potential_nlp", "infeasible", 0, np.inf, start_time),)
+            return self.result(self.gnep.unsolved(guess, "infeasible", factors, params, ran, start_time), start_time)
         linearized = self.config.collision == "linearized"
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
                               max_iter=max_iter, time_limit=time_limit,

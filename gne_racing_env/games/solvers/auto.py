@@ -16,10 +16,12 @@ stage by stage until one solves. First two stages:
   19 of 300 lane-change starts end on another equilibrium than the interior point's;
 - warm start: semismooth Newton first (a few steps from a nearby solution), then the
   interior point. With ``warm_newton_iter`` the first Newton stage stops after that many
-  iterations and the cold order follows (the interior point, then Newton): measured on the
-  racing game with linearized collision rows, where it keeps the solution (1,180 of 1,184
-  replayed warm solves) and cuts p99 from 63 to 22 ms; on the exact rows it moves solutions
-  to another equilibrium, so it is off by default.
+  iterations and the interior point follows from the start: measured on the racing game
+  with linearized collision rows, where it keeps the solution (1,180 of 1,184 replayed warm
+  solves) and cuts p99 from 63 to 22 ms; on the exact rows it moves solutions to another
+  equilibrium, so it is off by default. No uncapped Newton stage follows: where both the
+  capped Newton and the interior point failed, Newton from the same start solved 1 of 1,184
+  replayed solves and crawled for up to 800 ms (three cars) before the fallback stages.
 
 Then :data:`FALLBACK_STAGES`: the interior point started with small multipliers, with a
 stronger regularization, semismooth Newton with a monotone line search, the interior point
@@ -84,7 +86,7 @@ def solve_mcp(
     ``polish_tol``: where ``auto`` hands over from the interior point to Newton;
     ``first``: ``auto``'s first method from a cold start, ``"interior_point"`` or ``"newton"``;
     ``warm_newton_iter``: on a warm start, ``auto``'s first Newton stage gives up after this many
-    iterations (``None``: its patience decides), then the cold order runs (module docstring);
+    iterations (``None``: its patience decides), then the interior point (module docstring);
     ``fallbacks``: ``auto`` runs :data:`FALLBACK_STAGES` after its first stages fail (``False``:
     the caller has a better second attempt, e.g. a cold start of the racing game).
     Extra ``options`` go to the chosen method (for ``auto``: keys prefixed ``ip_``/``newton_``).
@@ -151,7 +153,7 @@ def solve_mcp(
     interior_first = ("interior_point", "start", {})
     if warm_start and warm_newton_iter is not None:
         stages = [("newton", "start", {"stage_iter": positive_int("warm_newton_iter", warm_newton_iter)}),
-                  interior_first, ("newton", "start", {})]
+                  interior_first]
     elif warm_start or first == "newton":
         stages = [newton_first, interior_first]
     else:
