@@ -353,7 +353,7 @@ class RacingGame:
         (its constraints are the game's, with the exact collision rows, whose feasible set holds
         the linearized rows'), that start comes back with ``status="infeasible"``, and
         :meth:`solve` reports it without running the MCP solver: measured in closed-loop races,
-        the MCP portfolio solved 1 of 17 such starts, after ~0.3-0.6 s each.
+        the MCP portfolio solved 1 of 18 such starts, after ~0.3-0.6 s each.
         """
         x0 = self.unwrap(states)
         lane = self.lane_keeping_start(x0)
