@@ -21,6 +21,10 @@ from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
 
 #: The default time budget in steps while the game runs in CasADi's virtual machine.
 VM_BUDGET_FACTOR = 10.0
+#: Wall seconds of the time budget kept for the work after a stopped solve: IPOPT ends its
+#: iteration and builds its output after the stop (~1 ms), then the failed result and the
+#: fallback are built (~1.5 ms); measured in three-car closed-loop races (docs/realtime.md).
+BUDGET_RESERVE = 0.003
 #: The agent's planners (see :class:`GNEMPCAgent`).
 PLANNERS = ("mcp", "realtime")
 
@@ -41,7 +45,8 @@ class GNEMPCAgent(MPCAgent):
             distance); ``vehicle_params`` is what the agent believes about every car.
         tol: MCP natural-residual tolerance.
         time_limit: the per-step time budget (wall seconds), shared by every attempt of one
-            step (warm and cold). A plan that would exceed it stops with status ``"time_limit"``
+            step (warm and cold), :data:`BUDGET_RESERVE` of it kept for the work after a stopped
+            solve. A plan that would exceed it stops with status ``"time_limit"``
             and the agent uses its fallback (counted in ``stats.failures`` and
             ``stats.time_limits``). Default ``None``: the step ``dt`` (0.1 s: a 10 Hz controller)
             when the game runs compiled, :data:`VM_BUDGET_FACTOR` steps while it runs in CasADi's
@@ -108,7 +113,7 @@ class GNEMPCAgent(MPCAgent):
         portfolio); every attempt within this step's :meth:`budget`."""
         self.game.prepare(self.planner == "realtime")  # the NLP solvers, once, outside the budget
         begin = time.perf_counter()
-        deadline, sol, stages = begin + self.budget(), None, []
+        deadline, sol, stages = begin + self.budget() - BUDGET_RESERVE, None, []
         if self.last_solution is not None and self.last_solution.converged:
             shifted = self.game.shift(self.last_solution, x)
             if self.planner == "realtime":

@@ -8,10 +8,11 @@ GNE-MPC with ``alpha = 0.05`` for even ``i`` and the normalized ``alpha = 1`` fo
 steadier number on a shared machine). Figures per method: ``act`` after the first call of a
 race (mean, median, p95, p99, max), the first call's median, the share of solve time in
 calls over 10 ms, race steps per second (wall, env steps included), the fallback rate
-(plans not solved), the time-limit count, and the agents' stage counts. With ``--baseline``
-the same races also run with ``--baseline-planner`` (default ``mcp``: the MCP portfolio warm
-start, the agents' default) and ``--baseline-collision`` (default ``exact``), and the table gets
-its ratios. ``--collision linearized`` races the game with linearized collision rows
+(plans not solved), the time-limit count, the calls that took longer than the time budget,
+and the agents' stage counts; ``--json`` also keeps the stages of the slowest calls. With
+``--baseline`` the same races also run with ``--baseline-planner`` (default ``mcp``: the MCP
+portfolio warm start, the agents' default) and ``--baseline-collision`` (default ``exact``),
+and the table gets its ratios. ``--collision linearized`` races the game with linearized collision rows
 (:class:`~gne_racing_env.racing.game.GameConfig`); a column is named ``planner/collision``.
 
     python benchmarks/closed_loop_bench.py [--cars 2] [--races 30] [--steps 60] [--seed 0]
@@ -34,23 +35,35 @@ from gne_racing_env.racing.game import COLLISION_MODELS
 from gne_racing_env.racing.scenarios import EXTRA_V_MAX, PAPER_MC_V_MAX, sample_paper_mc_cars
 from gne_racing_env.racing.track import make_track
 
+SLOWEST = 20  # calls after the first whose stages the JSON keeps, slowest first
+
+
 def race(env, agents: dict, start: dict, steps: int) -> dict:
-    """One race; per agent the wall and CPU seconds of every ``act`` call, and the race's wall time."""
+    """One race; per agent the wall and CPU seconds of every ``act`` call and the stages that call
+    ran (``()`` when it planned nothing), and the race's wall time."""
     for agent in agents.values():
         agent.reset()
     env.reset(options={"initial_states": start})
-    wall, cpu = {n: [] for n in agents}, {n: [] for n in agents}
+    wall, cpu, stages = ({n: [] for n in agents} for _ in range(3))
     begin, taken = time.perf_counter(), 0
     while env.agents and taken < steps:
         states, actions = env.states, {}
         for name in env.agents:
+            agent, planned = agents[name], agents[name].stats.solves
             w, c = time.perf_counter(), time.process_time()
-            actions[name] = agents[name].act(states)
+            actions[name] = agent.act(states)
             wall[name].append(time.perf_counter() - w)
             cpu[name].append(time.process_time() - c)
+            stages[name].append(agent.stats.stages[-1] if agent.stats.solves > planned else ())
         env.step(actions)
         taken += 1
-    return {"wall": wall, "cpu": cpu, "steps": taken, "seconds": time.perf_counter() - begin}
+    return {"wall": wall, "cpu": cpu, "stages": stages, "steps": taken, "seconds": time.perf_counter() - begin}
+
+
+def call_record(wall: float, stages: tuple) -> dict:
+    """One ``act`` call for the JSON: its wall ms and every stage it ran (method, status,
+    iterations, ms)."""
+    return {"ms": wall * 1e3, "stages": [[s.method, s.status, s.iterations, s.seconds * 1e3] for s in stages]}
 
 
 def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float, collision: str = "exact") -> dict:
@@ -67,7 +80,7 @@ def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float,
               for i in range(n_cars)}
     for i, agent in enumerate(agents.values()):
         agent.alpha = 0.05 if i % 2 == 0 else 1.0
-    later, firsts, later_cpu, steps_done, seconds = [], [], [], 0, 0.0
+    later, firsts, later_cpu, later_stages, steps_done, seconds = [], [], [], [], 0, 0.0
     for start in starts:
         r = race(env, agents, start, steps)
         for name in agents:
@@ -75,6 +88,7 @@ def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float,
                 firsts.append(r["wall"][name][0])
                 later += r["wall"][name][1:]
                 later_cpu += r["cpu"][name][1:]
+                later_stages += r["stages"][name][1:]
         steps_done += r["steps"]
         seconds += r["seconds"]
     env.close()
@@ -92,7 +106,9 @@ def run(planner: str, n_cars: int, starts: list, steps: int, time_budget: float,
         "steps_per_s": steps_done / seconds, "solves": solves, "failures": failures,
         "fallback_rate": failures / max(solves, 1),
         "time_limits": sum(a.stats.time_limits for a in agents.values()),
+        "over_budget": int(np.sum(t > time_budget * 1e3)),
         "stages": dict(stages),
+        "slowest_calls": [call_record(later[i], later_stages[i]) for i in np.argsort(t)[::-1][:SLOWEST]],
     }
 
 
@@ -102,7 +118,8 @@ ROWS = [("act mean (ms)", "mean_ms", "{:.2f}"), ("act median (ms)", "median_ms",
         ("first call median (ms)", "first_median_ms", "{:.1f}"),
         ("share of time in calls > 10 ms", "share_over_10ms", "{:.1%}"),
         ("race steps per second", "steps_per_s", "{:.0f}"),
-        ("fallback rate", "fallback_rate", "{:.2%}"), ("time-limit stops", "time_limits", "{:d}")]
+        ("fallback rate", "fallback_rate", "{:.2%}"), ("time-limit stops", "time_limits", "{:d}"),
+        ("calls over the time budget", "over_budget", "{:d}")]
 
 
 def table(results: list[dict]) -> str:
@@ -132,7 +149,7 @@ def main(argv=None) -> int:
     p.add_argument("--collision", choices=COLLISION_MODELS, default="exact", help="the game's collision rows")
     p.add_argument("--baseline-collision", choices=COLLISION_MODELS, default="exact")
     p.add_argument("--time-budget", type=float, default=0.1, help="agents' per-step time budget (s)")
-    p.add_argument("--json", type=Path, help="write the figures (and the per-call details) here")
+    p.add_argument("--json", type=Path, help="write the figures (and the slowest calls' stages) here")
     args = p.parse_args(argv)
     track = make_track("L")
     rng = np.random.default_rng(args.seed)

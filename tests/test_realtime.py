@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agents import GNEMPCAgent
+from gne_racing_env.games.ipopt import Deadline
 from gne_racing_env.racing import game as racing_game
 from gne_racing_env.commands.race import race_from_args
 from gne_racing_env.racing.scenarios import sample_paper_mc, sample_paper_mc_cars, start_is_clear
@@ -38,14 +39,27 @@ def test_the_cold_starts_ipopt_stops_at_the_time_limit(game):
     factors = game.alpha_factors("car_0", 0.05)
     solver = game._potential_nlp()["solver"]  # (its stats say why it ended)
     stopped = game.cold_start(x0, factors, time_limit=1e-9)
-    assert solver.stats()["return_status"] == "User_Requested_Stop"
+    assert solver.stats()["return_status"] == "User_Requested_Stop" and stopped.status == "time_limit"
     lane = game.lane_keeping_start(x0)  # what a cold start falls back to
     assert all(np.array_equal(stopped.x[car], lane.x[car]) for car in game.players)
     full = game.cold_start(x0, factors, time_limit=math.inf)
     assert solver.stats()["success"] and not np.array_equal(full.x["car_0"], lane.x["car_0"])
-    # the whole solve: its IPOPT stopped, the MCP stage reports the time limit
+    # the whole solve: its IPOPT stopped, it reports the time limit without starting the MCP solver
     sol = game.solve(x0, factors=factors, time_limit=1e-9)
     assert not sol.converged and sol.status == "time_limit"
+    assert [(s.method, s.status) for s in sol.stages] == [("potential_nlp", "time_limit")]
+
+
+def test_the_deadline_stops_ipopt_before_an_iteration_would_pass_it():
+    deadline = Deadline()
+    assert deadline.eval([]) == [0]  # no deadline set: never
+    deadline.start(10.0)
+    assert deadline.eval([]) == [0]  # a fast iteration: 10 s left
+    deadline.last -= 20.0  # an iteration that took 20 s: the next one would end past the deadline
+    assert deadline.eval([]) == [1]
+    assert deadline.eval([]) == [1]  # a fast one after it: the next may take as long as the longest
+    deadline.start(10.0)  # a new solve forgets the old one's iterations
+    assert deadline.eval([]) == [0]
 
 
 @pytest.mark.parametrize("warm_newton_iter", [racing_game.WARM_NEWTON_ITER, 1])
@@ -116,3 +130,23 @@ def test_linearized_collision_rows_race_certified_and_apart(tmp_path):
         env.step(actions)
     assert race_from_args("L", ("gne", 0.05), ("gne", 1.0), seed=0, steps=2, gif=None, cars=3,
                           collision="linearized") == 0
+
+
+def test_the_closed_loop_bench_keeps_every_stage_of_its_slowest_calls():
+    """benchmarks/closed_loop_bench.py: the slowest calls come slowest first, each with the stages
+    it ran, and their stages fit inside the call."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
+    import closed_loop_bench
+    track = make_track("L")
+    starts = [sample_paper_mc_cars(track, np.random.default_rng(seed), 2) for seed in (0, 1)]
+    result = closed_loop_bench.run("mcp", 2, starts, steps=3, time_budget=math.inf)
+    slowest = result["slowest_calls"]
+    assert len(slowest) == result["calls"] == 2 * 2 * (3 - 1)  # two races, two agents, after the first call
+    assert [c["ms"] for c in slowest] == sorted((c["ms"] for c in slowest), reverse=True)
+    assert slowest[0]["ms"] == pytest.approx(result["max_ms"])
+    for call in slowest:
+        assert call["stages"] and all(len(stage) == 4 for stage in call["stages"])
+        assert call["stages"][-1][1] == "solved"  # no budget: every plan solves
+        assert sum(stage[3] for stage in call["stages"]) <= call["ms"]

@@ -348,8 +348,11 @@ class RacingGame:
         and the common ``sigma`` equal to the NLP's collision multipliers. So that NLP (IPOPT,
         from the lane-keeping rollouts) yields a primal-dual point at or next to an equilibrium
         of exactly these factors, and the MCP solver only polishes it. Falls back to
-        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails, or is stopped by
-        ``time_limit`` (wall seconds; ``None``: no limit). When IPOPT finds the NLP infeasible
+        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails; when IPOPT is stopped
+        by ``time_limit`` (wall seconds; ``None``: no limit), that start has ``status="time_limit"``
+        and :meth:`solve` reports it as is: no time is left to polish it (measured in three-car
+        closed-loop races with a 0.1 s budget, every solve over the budget was a Newton stage started
+        after such a stop, with ~1e-6 s left). When IPOPT finds the NLP infeasible
         (its constraints are the game's, with the exact collision rows, whose feasible set holds
         the linearized rows'), that start comes back with ``status="infeasible"``, and
         :meth:`solve` reports it without running the MCP solver: measured in closed-loop races,
@@ -367,7 +370,8 @@ class RacingGame:
                           ubx=nlp["ubx"], lbg=nlp["lbg"], ubg=nlp["ubg"])
         stats = nlp["solver"].stats()
         if not stats["success"]:
-            return replace(lane, status="infeasible") if stats["return_status"] == "Infeasible_Problem_Detected" else lane
+            status = {"Infeasible_Problem_Detected": "infeasible", "User_Requested_Stop": "time_limit"}
+            return replace(lane, status=status.get(stats["return_status"], lane.status))
         return self._kkt_point(np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1), a[:, 0])
 
     def _kkt_point(self, x: np.ndarray, lam: np.ndarray, a: np.ndarray) -> Solution:
@@ -598,7 +602,8 @@ class RacingGame:
         without its fallback stages (for a caller with a better second attempt, e.g. a cold start).
         ``time_limit``: wall seconds for the whole solve, a cold start's IPOPT included (stopped at
         the limit). A failed solve comes back with ``converged=False`` and a ``status``; a cold
-        start whose NLP IPOPT found infeasible (:meth:`cold_start`) with ``"infeasible"`` at once.
+        start whose NLP IPOPT found infeasible or stopped at ``time_limit`` (:meth:`cold_start`)
+        with ``"infeasible"`` or ``"time_limit"`` at once.
         """
         x0 = self.unwrap(states)
         start_time, guess = 0.0, initial_guess
@@ -610,9 +615,9 @@ class RacingGame:
                 time_limit = max(time_limit - start_time, 1e-6)
         params = {f"x0_{name}": x0[name] for name in self.players}
         params.update(self.collision_normals(guess.x))
-        if initial_guess is None and guess.status == "infeasible":
-            ran = (Stage("potential_nlp", "infeasible", 0, np.inf, start_time),)
-            return self.result(self.gnep.unsolved(guess, "infeasible", factors, params, ran, start_time), start_time)
+        if initial_guess is None and guess.status in ("infeasible", "time_limit"):
+            ran = (Stage("potential_nlp", guess.status, 0, np.inf, start_time),)
+            return self.result(self.gnep.unsolved(guess, guess.status, factors, params, ran, start_time), start_time)
         linearized = self.config.collision == "linearized"
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
                               max_iter=max_iter, time_limit=time_limit,
@@ -652,7 +657,12 @@ class RacingGame:
         if guess is None:
             start = time.perf_counter()
             guess = self.cold_start(x0, factors, max(time_limit - (start - begin), 1e-6))
-            stages.append(Stage("potential_nlp", "start", 0, np.inf, time.perf_counter() - start))
+            stopped = guess.status == "time_limit"
+            stages.append(Stage("potential_nlp", "time_limit" if stopped else "start", 0, np.inf,
+                                time.perf_counter() - start))
+            if stopped:  # no time left to polish it (see cold_start)
+                return self.result(self.gnep.unsolved(guess, "time_limit", factors, sol.solution.params,
+                                                      tuple(stages)), time.perf_counter() - begin)
         left = max(time_limit - (time.perf_counter() - begin), 1e-6)
         polished = self.solve(x0, factors=factors, initial_guess=guess, tol=tol, time_limit=left)
         stages += polished.solution.stages
