@@ -80,6 +80,11 @@ ALPHA_RANGE = (0.02, 50.0)
 SIGMA_INACTIVE = 1e-8
 #: A step that moved the alpha posterior by more than this (KL, nats) was informative.
 INFORMATIVE_NATS = 0.01
+#: The natural-residual tolerance of the continuation solves (``continuation=True``; at least
+#: ``tol``). They predict inputs, and the filter compares those with ``input_noise`` (3 mrad of
+#: steering): measured on the alpha_id bench's 20 starts, 1e-4 instead of 1e-6 gives the same
+#: estimates at a 0.78x update time, and 1e-3 is no faster (README, "Reading the opponent").
+CONTINUATION_TOL = 1e-4
 #: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
 _FD_STEP = np.array([1e-4, 1e-5])
 #: Compared state components: v, e_psi, s, e_y.
@@ -339,8 +344,8 @@ class AlphaEstimator:
         """Inputs ``(K, 2)`` (``nan``: not solved) by continuation in alpha from ``seed`` (a solve
         from the projected states ``x`` at ``log alpha = seed_log_alpha``): outward along the
         grid from the seed's nearest grid point to the farthest point that ``need`` s one, each
-        solve warm-started from the previous one; a failed solve ends its direction. At least
-        one entry is finite."""
+        solve warm-started from the previous one (to :data:`CONTINUATION_TOL`); a failed solve
+        ends its direction. At least one entry is finite."""
         k0 = int(np.argmin(np.abs(self.log_grid - seed_log_alpha)))
         need = need.copy()
         need[k0] = True
@@ -354,7 +359,8 @@ class AlphaEstimator:
             for k in path[:path.index(wanted[-1]) + 1] if wanted else ():
                 if k not in reached:
                     sol = self.game.solve(x, factors=self.game.alpha_factors(self.opponent, float(self.grid[k])),
-                                          initial_guess=guess.solution, tol=self.tol, time_limit=self.time_limit)
+                                          initial_guess=guess.solution, tol=max(self.tol, CONTINUATION_TOL),
+                                          time_limit=self.time_limit)
                     self.solves += 1
                     if not sol.converged:
                         break
