@@ -12,8 +12,9 @@ calls over 10 ms, race steps per second (wall, env steps included), the fallback
 and the agents' stage counts; ``--json`` also keeps the stages of the slowest calls. With
 ``--baseline`` the same races also run with ``--baseline-planner`` (default ``mcp``: the MCP
 portfolio warm start, the agents' default) and ``--baseline-collision`` (default ``exact``),
-and the table gets its ratios. ``--collision linearized`` races the game with linearized collision rows
-(:class:`~gne_racing_env.racing.game.GameConfig`); a column is named ``planner/collision``.
+and the table gets its ratios. ``--collision linearized`` races the game with linearized
+collision rows (:class:`~gne_racing_env.racing.game.GameConfig`); a column is named
+``planner/collision``.
 
     python benchmarks/closed_loop_bench.py [--cars 2] [--races 30] [--steps 60] [--seed 0]
         [--planner realtime] [--collision exact] [--baseline] [--json PATH]
