@@ -108,7 +108,7 @@ class GNEMPCAgent(MPCAgent):
     def _plan(self, x) -> Plan:
         """Warm solve from the previous solution shifted by a step (``realtime``:
         :meth:`RacingGame.warm_solve`; ``mcp``: the MCP portfolio), then, at a race's first
-        step, after a failed step, or when the warm solve failed with time left, a cold start
+        step, after a failed step, or when the warm solve failed (not out of time) with time left, a cold start
         (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
         portfolio); every attempt within this step's :meth:`budget`."""
         self.game.prepare(self.planner == "realtime")  # the NLP solvers, once, outside the budget
@@ -122,7 +122,7 @@ class GNEMPCAgent(MPCAgent):
             else:  # linearized rows: a failed warm start goes to the cold start, not the fallback stages
                 sol = self._solve(x, shifted, deadline, fallbacks=self.game.config.collision == "exact")
             stages += sol.stages
-        if sol is None or (not sol.converged and time.perf_counter() < deadline):
+        if sol is None or (not sol.converged and sol.status != "time_limit" and time.perf_counter() < deadline):
             sol = self._solve(x, None, deadline)
             stages += sol.stages
         if sol.converged:

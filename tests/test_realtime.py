@@ -3,6 +3,7 @@
 Performance lives in ``benchmarks/closed_loop_bench.py``; these tests check values only.
 """
 import math
+import time
 
 import numpy as np
 import pytest
@@ -150,3 +151,23 @@ def test_the_closed_loop_bench_keeps_every_stage_of_its_slowest_calls():
         assert call["stages"] and all(len(stage) == 4 for stage in call["stages"])
         assert call["stages"][-1][1] == "solved"  # no budget: every plan solves
         assert sum(stage[3] for stage in call["stages"]) <= call["ms"]
+
+
+def test_a_warm_solve_out_of_time_starts_no_cold_start(game, monkeypatch):
+    """A warm solve that ran out of time ends the plan in the fallback, even when the agent's own
+    clock says some budget is left (the solvers stop an iteration early): a cold start begun then
+    would overrun the budget."""
+    start = sample_paper_mc(game.track, np.random.default_rng(3))
+    agent = GNEMPCAgent("car_0", alpha=0.05, game=game, time_limit=math.inf)
+    agent.act(start)
+    assert agent.stats.last_status == "solved"
+    real, cold = agent._solve, []
+
+    def out_of_time_when_warm(x, guess, deadline, fallbacks=True):
+        cold.append(guess is None)
+        return real(x, guess, deadline if guess is None else time.perf_counter() + 1e-9, fallbacks)
+
+    monkeypatch.setattr(agent, "_solve", out_of_time_when_warm)
+    agent.act(start)
+    assert cold == [False] and agent.stats.last_status == "fallback_shifted"
+    assert agent.stats.time_limits == 1

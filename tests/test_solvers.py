@@ -10,6 +10,7 @@ from gne_racing_env.games.mcp import ParametricMCP
 from gne_racing_env.games.solvers import (MCPResult, interior_point, josephy_newton, natural_residual,
                                           semismooth_newton, solve_mcp)
 from gne_racing_env.games.solvers.auto import FALLBACK_STAGES
+from gne_racing_env.games.solvers.base import Limits
 from gne_racing_env.games.solvers.josephy_newton import LinearMCP
 from gne_racing_env.games.solvers.problems import infeasible_mcp, interacting_game, path_lcp, random_monotone_lcp
 
@@ -133,6 +134,17 @@ def test_limits_give_their_status(game):
     assert game.mcp.solve(theta, z0, max_iter=2).status == "max_iterations"
     res = game.mcp.solve(theta, z0, time_limit=1e-4)
     assert res.status == "time_limit" and res.solve_time < 0.1
+
+
+def test_the_time_runs_out_when_the_next_iteration_would_end_past_the_limit():
+    limits = Limits(max_iter=100, time_limit=10.0)
+    assert limits.exceeded() is None
+    limits._last -= 6.0  # an iteration of 6 s
+    limits.tick()
+    assert limits.longest >= 6.0 and limits.exceeded() is None  # ~0 s spent + 6 s < 10 s
+    limits.start -= 5.0  # 5 s spent: the next 6 s iteration would end past the limit
+    assert limits.exceeded() == "time_limit"
+    assert Limits(max_iter=1, time_limit=10.0).exceeded() is None
 
 
 def test_raw_solvers_check_their_input():

@@ -114,7 +114,14 @@ def checked_residual(fun, z: np.ndarray) -> np.ndarray:
 
 class Limits:
     """Iteration and wall-clock budget of one solve (``time_limit`` in seconds), shared by
-    every stage of a combined method: each Newton iteration calls :meth:`tick`."""
+    every stage of a combined method: each Newton iteration calls :meth:`tick`.
+
+    The time runs out when the next iteration, if it took as long as the longest one so far
+    (:attr:`longest`, wall seconds, the work before the first one included), would end past
+    the limit: a solve then stops before its limit instead of one iteration after it (measured
+    with four cars on the exact collision rows, where a warm Newton iteration takes up to
+    ~10 ms, stopping once the limit had passed overran a 0.1 s budget by up to 30 ms).
+    """
 
     def __init__(self, max_iter: int, time_limit: float):
         if max_iter < 0:
@@ -123,19 +130,23 @@ class Limits:
             raise ValueError(f"time_limit must be > 0 seconds, got {time_limit}")
         self.max_iter = int(max_iter)
         self.time_limit = float(time_limit)
-        self.start = time.perf_counter()
+        self.start = self._last = time.perf_counter()
+        self.longest = 0.0
         self.used = 0
 
     def tick(self) -> None:
+        now = time.perf_counter()
+        self.longest, self._last = max(self.longest, now - self._last), now
         self.used += 1
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.start
 
     def exceeded(self) -> str | None:
-        """``"max_iterations"``/``"time_limit"`` when the budget is spent, else ``None``."""
+        """``"max_iterations"``/``"time_limit"`` when the budget is spent (see the class
+        docstring), else ``None``."""
         if self.used >= self.max_iter:
             return "max_iterations"
-        if self.elapsed() >= self.time_limit:
+        if self.elapsed() + self.longest >= self.time_limit:
             return "time_limit"
         return None
