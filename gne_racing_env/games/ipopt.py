@@ -6,34 +6,34 @@ game's weighted-potential cold start and the opponent-blind / IBR baselines.
 from __future__ import annotations
 
 import math
-import time
+import sys
 
 import casadi as ca
+
+from .solvers.base import Limits
 
 
 class Deadline(ca.Callback):
     """An IPOPT iteration callback that stops a solve before it would pass a wall-clock deadline.
 
-    Called after every iteration, it stops the solve when the next iteration, if it took as long
-    as the longest one so far, would end past the deadline, so a solve overruns its limit only by
-    an iteration longer than every one before (measured in three-car closed-loop races, stopping
-    at the deadline instead overran a 0.1 s budget by 3-7 ms: the iteration in progress). IPOPT
-    then ends with status ``User_Requested_Stop`` (``stats()["success"]`` false). :meth:`start`
-    sets the deadline before each call; ``None`` or ``inf`` means none. It reads none of the
-    iterate (every input is empty, so CasADi copies nothing), so one serves any NLP; keep a
-    reference for as long as the solver lives.
+    Called after every iteration, it stops the solve by the MCP solvers' rule
+    (:class:`~gne_racing_env.games.solvers.base.Limits`): when the next iteration, if it took as
+    long as the longest one so far, would end past the deadline (measured in three-car
+    closed-loop races, stopping once the deadline had passed overran a 0.1 s budget by 3-7 ms:
+    the iteration in progress). IPOPT then ends with status ``User_Requested_Stop``
+    (``stats()["success"]`` false). :meth:`start` sets the deadline before each call; ``None`` or
+    ``inf`` means none. It reads none of the iterate (every input is empty, so CasADi copies
+    nothing), so one serves any NLP; keep a reference for as long as the solver lives.
     """
 
     def __init__(self):
         ca.Callback.__init__(self)
-        self.deadline = self.last = math.inf
-        self.longest = 0.0
+        self.limits = Limits(sys.maxsize, math.inf)
         self.construct("deadline", {})
 
     def start(self, time_limit: float | None) -> None:
         """Stop the next solve ``time_limit`` wall seconds from now (``None``: never)."""
-        self.last, self.longest = time.perf_counter(), 0.0
-        self.deadline = math.inf if time_limit is None else self.last + time_limit
+        self.limits = Limits(sys.maxsize, math.inf if time_limit is None else time_limit)
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -51,9 +51,8 @@ class Deadline(ca.Callback):
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
-        now = time.perf_counter()
-        self.longest, self.last = max(self.longest, now - self.last), now
-        return [1 if now + self.longest > self.deadline else 0]
+        self.limits.tick()
+        return [1 if self.limits.exceeded() == "time_limit" else 0]
 
 
 def ipopt_solver(name: str, nlp: dict, deadline: Deadline | None = None, **options) -> ca.Function:
