@@ -108,9 +108,9 @@ class GNEMPCAgent(MPCAgent):
     def _plan(self, x) -> Plan:
         """Warm solve from the previous solution shifted by a step (``realtime``:
         :meth:`RacingGame.warm_solve`; ``mcp``: the MCP portfolio), then, at a race's first
-        step, after a failed step, or when the warm solve failed (not out of time) with time left, a cold start
-        (IPOPT on the weighted-potential NLP from the lane-keeping rollouts, then the MCP
-        portfolio); every attempt within this step's :meth:`budget`."""
+        step, after a failed step, or when the warm solve failed (not out of time) with time
+        left, a cold start (IPOPT on the weighted-potential NLP from the lane-keeping rollouts,
+        then the MCP portfolio); every attempt within this step's :meth:`budget`."""
         self.game.prepare(self.planner == "realtime")  # the NLP solvers, once, outside the budget
         begin = time.perf_counter()
         deadline, sol, stages = begin + self.budget() - BUDGET_RESERVE, None, []

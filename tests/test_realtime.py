@@ -61,6 +61,8 @@ def test_the_deadline_stops_ipopt_before_an_iteration_would_pass_it():
     assert deadline.eval([]) == [1]  # a fast one after it: the next may take as long as the longest
     deadline.start(10.0)  # a new solve forgets the old one's iterations
     assert deadline.eval([]) == [0]
+    deadline.start(0.0)  # no time at all: stop after the first iteration
+    assert deadline.eval([]) == [1]
 
 
 @pytest.mark.parametrize("warm_newton_iter", [racing_game.WARM_NEWTON_ITER, 1])

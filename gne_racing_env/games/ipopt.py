@@ -12,6 +12,8 @@ import casadi as ca
 
 from .solvers.base import Limits
 
+#: The time limit (s) standing for a spent one: ``Limits`` takes only positive limits.
+_AT_ONCE = 1e-12
 
 class Deadline(ca.Callback):
     """An IPOPT iteration callback that stops a solve before it would pass a wall-clock deadline.
@@ -32,8 +34,10 @@ class Deadline(ca.Callback):
         self.construct("deadline", {})
 
     def start(self, time_limit: float | None) -> None:
-        """Stop the next solve ``time_limit`` wall seconds from now (``None``: never)."""
-        self.limits = Limits(sys.maxsize, math.inf if time_limit is None else time_limit)
+        """Stop the next solve ``time_limit`` wall seconds from now (``None``: never; ``<= 0``:
+        after its first iteration)."""
+        seconds = math.inf if time_limit is None else max(time_limit, _AT_ONCE)
+        self.limits = Limits(sys.maxsize, seconds)
 
     def get_n_in(self):
         return ca.nlpsol_n_out()

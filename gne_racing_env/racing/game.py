@@ -348,15 +348,16 @@ class RacingGame:
         and the common ``sigma`` equal to the NLP's collision multipliers. So that NLP (IPOPT,
         from the lane-keeping rollouts) yields a primal-dual point at or next to an equilibrium
         of exactly these factors, and the MCP solver only polishes it. Falls back to
-        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails; when IPOPT is stopped
-        by ``time_limit`` (wall seconds; ``None``: no limit), that start has ``status="time_limit"``
-        and :meth:`solve` reports it as is: no time is left to polish it (measured in three-car
-        closed-loop races with a 0.1 s budget, every solve over the budget was a Newton stage started
-        after such a stop, with ~1e-6 s left). When IPOPT finds the NLP infeasible
-        (its constraints are the game's, with the exact collision rows, whose feasible set holds
-        the linearized rows'), that start comes back with ``status="infeasible"``, and
-        :meth:`solve` reports it without running the MCP solver: measured in closed-loop races,
-        the MCP portfolio solved 1 of 18 such starts, after ~0.3-0.6 s each.
+        :meth:`lane_keeping_start` for per-row factors or when IPOPT fails; when IPOPT is
+        stopped by ``time_limit`` (wall seconds; ``None``: no limit), that start has
+        ``status="time_limit"`` and :meth:`solve` reports it as is: no time is left to polish it
+        (measured in three-car closed-loop races with a 0.1 s budget, every solve over the budget
+        was a Newton stage started after such a stop, with ~1e-6 s left). When IPOPT finds the
+        NLP infeasible (its constraints are the game's, with the exact collision rows, whose
+        feasible set holds the linearized rows'), that start comes back with
+        ``status="infeasible"``, and :meth:`solve` reports it without running the MCP solver:
+        measured in closed-loop races, the MCP portfolio solved 1 of 18 such starts, after
+        ~0.3-0.6 s each.
         """
         x0 = self.unwrap(states)
         lane = self.lane_keeping_start(x0)
