@@ -27,7 +27,8 @@ Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid
 - **Continuation** (``continuation=True``): while the rows are active, the grid points that
   need a prediction are solved by continuation in alpha from one seed -- the reference when
   given (no replica solve), else the most probable replica's own solve -- walking outward
-  along the grid, each solve warm-started from its neighbour's solution at the same states.
+  along the grid, each solve warm-started from its neighbour's solution at the same states
+  (semismooth Newton only, :data:`CONTINUATION_NEWTON_ITER` iterations at most).
   Measured on a paper_mc race (seed 1, opponent alpha 0.2): ~5.7 ms per grid point against
   ~15 ms for a replica's solve from its own shifted history, the same first steering within
   3 mrad in 88% of the grid points (the rest mostly at alphas 20 and 50, on other solution
@@ -54,7 +55,8 @@ Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid
   a switched opponent is followed, and a belief drifts back toward the prior without
   information.
 
-Per step the filter reports what it learned: :attr:`last_information` is the
+The point estimate :attr:`alpha` is the posterior median, :meth:`interval` a central
+credible interval. Per step the filter reports what it learned: :attr:`last_information` is the
 Kullback-Leibler divergence (nats) of the alpha posterior from its prediction;
 :attr:`informative` latches once a step carried more than ``INFORMATIVE_NATS``.
 Units: SI; alpha is dimensionless, intervals are in alpha (not log alpha).
@@ -85,6 +87,13 @@ INFORMATIVE_NATS = 0.01
 #: steering): measured on the alpha_id bench's 20 starts, 1e-4 instead of 1e-6 gives the same
 #: estimates at a 0.78x update time, and 1e-3 is no faster (README, "Reading the opponent").
 CONTINUATION_TOL = 1e-4
+#: Newton iterations a continuation solve may take (``continuation=True``); one that has not
+#: converged by then ends its direction of the walk, without the MCP portfolio's interior point.
+#: Measured on 1,507 recorded continuation solves (linearized rows): 93% converge within 15
+#: iterations, and the 7% that do not cost the portfolio 20 ms each in its interior point; on the
+#: alpha_id bench's 20 starts the update mean falls to 0.75-0.85x, its p99 to half, with the same
+#: estimates (README, "Reading the opponent").
+CONTINUATION_NEWTON_ITER = 15
 #: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
 _FD_STEP = np.array([1e-4, 1e-5])
 #: Compared state components: v, e_psi, s, e_y.
@@ -206,9 +215,14 @@ class AlphaEstimator:
 
     @property
     def alpha(self) -> float:
-        """Point estimate of the opponent's alpha: the posterior geometric mean (1 at the default prior)."""
-        self._require_reset()
-        return float(np.exp(self._cell_means() @ self.posterior))
+        """Point estimate of the opponent's alpha: the posterior median (1 at the default prior).
+
+        The median minimizes the expected ``|log alpha_hat - log alpha|``, the error the
+        alpha_id bench scores. Measured there (100 starts per opponent kind): err@1 s 0.04-0.36
+        against 0.09-0.44 for the posterior geometric mean, which is pulled toward the prior's
+        centre by the weight left in the far cells (README, "Reading the opponent").
+        """
+        return self._quantile(0.5)
 
     @property
     def log_std(self) -> float:
@@ -227,12 +241,15 @@ class AlphaEstimator:
         this is the log-uniform prior's interval, e.g. ``(0.0295, 33.9)`` for 0.9 over
         ``[0.02, 50]``.
         """
-        self._require_reset()
         if not 0.0 < level < 1.0:
             raise ValueError(f"level must be in (0, 1), got {level!r}")
+        return self._quantile((1 - level) / 2), self._quantile((1 + level) / 2)
+
+    def _quantile(self, q: float) -> float:
+        """The ``q`` quantile of alpha under the piecewise-uniform posterior (see :meth:`interval`)."""
+        self._require_reset()
         cdf = np.concatenate([[0.0], np.cumsum(self.posterior)])
-        tails = [(1 - level) / 2, (1 + level) / 2]
-        return tuple(float(np.exp(np.interp(t, cdf, self._edges))) for t in tails)
+        return float(np.exp(np.interp(q, cdf, self._edges)))
 
     def _cell_means(self) -> np.ndarray:
         return (self._edges[:-1] + self._edges[1:]) / 2
@@ -344,7 +361,8 @@ class AlphaEstimator:
         """Inputs ``(K, 2)`` (``nan``: not solved) by continuation in alpha from ``seed`` (a solve
         from the projected states ``x`` at ``log alpha = seed_log_alpha``): outward along the
         grid from the seed's nearest grid point to the farthest point that ``need`` s one, each
-        solve warm-started from the previous one (to :data:`CONTINUATION_TOL`); a failed solve
+        solve a semismooth Newton warm-started from the previous one (to :data:`CONTINUATION_TOL`,
+        at most :data:`CONTINUATION_NEWTON_ITER` iterations); a failed solve
         ends its direction. At least one entry is finite."""
         k0 = int(np.argmin(np.abs(self.log_grid - seed_log_alpha)))
         need = need.copy()
@@ -359,7 +377,8 @@ class AlphaEstimator:
             for k in path[:path.index(wanted[-1]) + 1] if wanted else ():
                 if k not in reached:
                     sol = self.game.solve(x, factors=self.game.alpha_factors(self.opponent, float(self.grid[k])),
-                                          initial_guess=guess.solution, tol=max(self.tol, CONTINUATION_TOL),
+                                          initial_guess=guess.solution, method="semismooth_newton",
+                                          tol=max(self.tol, CONTINUATION_TOL), max_iter=CONTINUATION_NEWTON_ITER,
                                           time_limit=self.time_limit)
                     self.solves += 1
                     if not sol.converged:

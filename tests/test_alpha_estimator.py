@@ -16,6 +16,7 @@ from agents import AdaptiveGNEAgent, AlphaEstimator, GNEMPCAgent
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import make_track
+from agents.alpha_estimator import CONTINUATION_NEWTON_ITER
 from agents.base import CLOSED_LOOP_GAME
 
 #: No wall-clock limits: what the solvers return must not depend on the machine's load.
@@ -58,7 +59,7 @@ def test_the_grid_and_the_prior_are_log_uniform_over_the_range(game):
     est.reset()
     np.testing.assert_allclose(est.grid, GRID)
     np.testing.assert_allclose(est.prior, [1 / 8, 1 / 4, 1 / 4, 1 / 4, 1 / 8])
-    assert est.alpha == pytest.approx(1.0)                       # geometric mean of [0.02, 50]
+    assert est.alpha == pytest.approx(1.0)                       # median of log-uniform [0.02, 50]
     low, high = est.interval(0.9)                                # log-uniform quantiles 5% and 95%
     assert low == pytest.approx(0.02 * 2500 ** 0.05) and high == pytest.approx(0.02 * 2500 ** 0.95)
     assert est.log_std == pytest.approx(np.log(2500) / np.sqrt(12))
@@ -75,6 +76,47 @@ def test_recovers_a_known_alpha_in_an_interacting_race(game, fast):
         assert abs(np.log(alpha / GRID[1])) < 0.4
     assert est.posterior.argmax() == 1 and est.posterior[1] > 0.9
     assert est.p_other < 0.01                                    # it is a GNE agent
+
+
+def test_the_point_estimate_is_the_posterior_median(game):
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5)
+    est.reset()
+    est.posterior = np.eye(5)[1]                                 # all weight in one grid point's cell
+    assert est.alpha == pytest.approx(GRID[1])                   # the cell's centre (in log) is its grid point
+    est.posterior = np.array([0.0, 0.5, 0.5, 0.0, 0.0])
+    assert est.alpha == pytest.approx(np.sqrt(GRID[1] * GRID[2]))  # the edge between the two cells
+    est.posterior = np.array([0.3, 0.0, 0.0, 0.0, 0.7])          # median 2/7 into the last cell
+    lo, hi = (np.log(GRID[3]) + np.log(GRID[4])) / 2, np.log(50.0)
+    assert est.alpha == pytest.approx(np.exp(lo + 2 / 7 * (hi - lo)))
+    assert est.interval(0.4)[0] < est.alpha < est.interval(0.4)[1]
+
+
+def test_continuation_solves_are_capped_newton_solves(game, monkeypatch):
+    solves = []
+    solve = game.solve
+
+    def recorded(states, **options):
+        sol = solve(states, **options)
+        solves.append((options, sol))
+        return sol
+
+    monkeypatch.setattr(game, "solve", recorded)
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, continuation=True)
+    est.reset()
+    env = parallel_env(track="L", n_cars=2)
+    ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
+    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
+    env.reset(options={"initial_states": CLOSE})
+    est.update(env.states)
+    for _ in range(3):
+        states = env.states
+        env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
+        solves.clear()
+        est.update(env.states, reference=ego.last_act_solution)
+        assert solves, "an interacting step solves at least one grid point"
+        for _, sol in solves:
+            assert [stage.method for stage in sol.solution.stages] == ["semismooth_newton"]
+            assert sol.solution.iterations <= CONTINUATION_NEWTON_ITER
 
 
 @pytest.mark.parametrize("fast", [False, True], ids=["replicas", "fast"])
