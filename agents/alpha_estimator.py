@@ -90,9 +90,10 @@ CONTINUATION_TOL = 1e-4
 #: Newton iterations a continuation solve may take (``continuation=True``); one that has not
 #: converged by then ends its direction of the walk, without the MCP portfolio's interior point.
 #: Measured on 1,507 recorded continuation solves (linearized rows): 93% converge within 15
-#: iterations, and the 7% that do not cost the portfolio 20 ms each in its interior point; on the
-#: alpha_id bench's 20 starts the update mean falls to 0.75-0.85x, its p99 to half, with the same
-#: estimates (README, "Reading the opponent").
+#: iterations, and the 7% that do not cost the portfolio 20 ms each in its interior point. On the
+#: alpha_id bench's 100 starts per kind the update mean falls to 0.75-0.9x and its p99 to half,
+#: err@1 s moves by at most 0.05, and the 90% coverage for alpha 0.05 and 0.2 rises from 91-94% to
+#: 98-99%: the portfolio's rescues narrowed those intervals (README, "Reading the opponent").
 CONTINUATION_NEWTON_ITER = 15
 #: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
 _FD_STEP = np.array([1e-4, 1e-5])

@@ -44,7 +44,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     add_collision_argument(parser)
     parser.add_argument("--reuse", type=Path, default=None,
                         help="a previous evaluation's results.json of the same cases: copy its races of the fixed "
-                             "alphas (and of adaptive, if raced with the same options) instead of racing them again")
+                             "alphas (and of adaptive, if raced with the same options) instead of racing them again; "
+                             "the copied races are those of the code that made them (no check)")
 
 
 def _run(args: argparse.Namespace) -> int:
