@@ -97,7 +97,7 @@ def test_continuation_solves_are_capped_newton_solves(game, monkeypatch):
 
     def recorded(states, **options):
         sol = solve(states, **options)
-        solves.append((options, sol))
+        solves.append(sol)
         return sol
 
     monkeypatch.setattr(game, "solve", recorded)
@@ -114,7 +114,7 @@ def test_continuation_solves_are_capped_newton_solves(game, monkeypatch):
         solves.clear()
         est.update(env.states, reference=ego.last_act_solution)
         assert solves, "an interacting step solves at least one grid point"
-        for _, sol in solves:
+        for sol in solves:
             assert [stage.method for stage in sol.solution.stages] == ["semismooth_newton"]
             assert sol.solution.iterations <= CONTINUATION_NEWTON_ITER
 
