@@ -411,9 +411,10 @@ class AlphaEstimator:
         """``ValueError`` unless ``reference`` is a converged solve from the projected states ``x``."""
         if not isinstance(reference, RacingSolution) or not reference.converged:
             raise ValueError("reference must be a converged RacingSolution of the estimator's game")
+        params = reference.solution.params  # its start states (the trajectories' first rows)
         for car, state in x.items():
-            if car not in reference.states or not np.allclose(reference.states[car][0, :4], state[:4],
-                                                              rtol=0.0, atol=1e-9):
+            start = params.get(f"x0_{car}")
+            if start is None or np.abs(start[:4] - state[:4]).max() > 1e-9:
                 raise ValueError("reference was not solved from the previous states given to update()")
 
     def _loglik(self, prev: np.ndarray, observed: np.ndarray, predictions: np.ndarray):

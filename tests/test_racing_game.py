@@ -4,7 +4,7 @@ import pytest
 
 from gne_racing_env.games.solvers.base import natural_residual
 from gne_racing_env.racing.game import GameConfig, RacingGame
-from gne_racing_env.racing.horizon import KAPPA_BLEND, CarHorizon, SmoothedTrack
+from gne_racing_env.racing.horizon import E_Y, KAPPA_BLEND, S, CarHorizon, SmoothedTrack
 from gne_racing_env.racing.scenarios import sample_reliability_start
 from gne_racing_env.study.sweep import alpha_grid, alpha_sweep, frenet_state
 from gne_racing_env.racing.track import make_track
@@ -147,6 +147,17 @@ def test_linearized_collision_rows_converge_to_the_exact_equilibrium(l_game):
     assert natural_residual(z, np.asarray(c.mcp.residual(z, theta)).reshape(-1), c.lb, c.ub) < 1e-5
     normals = linear.collision_normals(sol.solution.x)["normal_car_0_car_1"].reshape(-1, 2)
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+    # the unit vectors from car_1's to car_0's predicted positions (the track's frame conversion)
+    pos = {}
+    for car, x in sol.solution.x.items():
+        stages = x.reshape(linear.horizon, -1)
+        X, Y, _ = linear.track.frenet_to_global(stages[:, S], stages[:, E_Y])
+        pos[car] = np.column_stack([X, Y])
+    dp = pos["car_0"] - pos["car_1"]
+    np.testing.assert_allclose(normals, dp / np.linalg.norm(dp, axis=1, keepdims=True), atol=1e-12)
+    same = {car: sol.solution.x["car_0"] for car in linear.players}          # coinciding positions
+    np.testing.assert_array_equal(linear.collision_normals(same)["normal_car_0_car_1"].reshape(-1, 2),
+                                  np.tile([1.0, 0.0], (linear.horizon, 1)))
     assert l_game.collision_normals(sol.solution.x) == {}                  # exact rows: no parameters
     with pytest.raises(ValueError, match="collision"):
         GameConfig(collision="convex")

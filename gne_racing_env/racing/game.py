@@ -49,11 +49,12 @@ import numpy as np
 
 from ..checks import positive_float, positive_int
 from ..games import GNEP, Solution, factor_matrix
+from ..games.buffered import BufferedFunction
 from ..games.gnep import COLD_DUAL
 from ..games.ipopt import Deadline, ipopt_solver
 from ..games.jit import BackgroundCompile, compile_functions, jit_mode, library_path
 from ..games.solvers.base import Stage
-from .horizon import E_Y, LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
+from .horizon import LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
 from .track import Track
 from .vehicle import DT, VehicleParams
 
@@ -226,6 +227,7 @@ class RacingGame:
         if self.config.collision == "linearized":
             normals = {pair: game.add_parameter(_normal_name(pair), 2 * self.horizon) for pair in self.pairs}
             game.add_shared_constraint(self._linearized_rows(z, normals))
+            self._normals = self._normals_function(z)
         else:
             game.add_shared_constraint(self._shared_rows(z))
         game.compiled()  # build the MCP now, once
@@ -245,6 +247,20 @@ class RacingGame:
         return ca.vertcat(*[2 * d * (d - ca.dot(normals[(a, b)][2 * k:2 * k + 2], pi - pj))
                             for a, b in self.pairs for k, (pi, pj) in enumerate(zip(pos[a], pos[b]))])
 
+    def _normals_function(self, z: dict) -> BufferedFunction:
+        """:meth:`collision_normals` as one CasADi function of every car's variables (the
+        track's positions as in the rows; evaluated in ~25 us against ~120 us in numpy)."""
+        pos = {name: car.positions(z[name]) for name, car in self.cars.items()}
+        outputs = []
+        for a, b in self.pairs:
+            units = []
+            for pi, pj in zip(pos[a], pos[b]):
+                dp = pi - pj
+                r = ca.norm_2(dp)
+                units.append(ca.if_else(r > 1e-9, dp / ca.fmax(r, 1e-9), ca.DM([1.0, 0.0])))
+            outputs.append(ca.vertcat(*units))
+        return BufferedFunction(ca.Function("collision_normals", [z[name] for name in self.players], outputs))
+
     def collision_normals(self, x: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The linearized rows' parameters at the primal ``x`` (``{car: variables}``): per pair
         ``normal_car_i_car_j``, the unit vectors ``(p^i_k - p^j_k) / ||p^i_k - p^j_k||`` of
@@ -252,15 +268,8 @@ class RacingGame:
         the exact rows."""
         if self.config.collision != "linearized":
             return {}
-        stages = np.stack([np.asarray(x[name], dtype=float).reshape(self.horizon, STAGE_SIZE) for name in self.players])
-        X, Y, _ = self.track.frenet_to_global(stages[:, :, S], stages[:, :, E_Y])  # one lookup for every car
-        pos = {name: np.stack([X[i], Y[i]], axis=1) for i, name in enumerate(self.players)}
-        out = {}
-        for pair in self.pairs:
-            dp = pos[pair[0]] - pos[pair[1]]
-            r = np.linalg.norm(dp, axis=1, keepdims=True)
-            out[_normal_name(pair)] = np.where(r > 1e-9, dp / np.maximum(r, 1e-9), [1.0, 0.0]).reshape(-1)
-        return out
+        values = self._normals.all_outputs(*[x[name] for name in self.players])
+        return {_normal_name(pair): v for pair, v in zip(self.pairs, values)}
 
     @property
     def horizon(self) -> int:

@@ -72,6 +72,9 @@ def check_bounds(lb, ub, n: int) -> tuple[np.ndarray, np.ndarray]:
     """
     lo = _as_bound(lb, n, -np.inf)
     hi = _as_bound(ub, n, np.inf)
+    if lo.shape == hi.shape == (n,) and (lo <= hi).all() and lo.max(initial=-np.inf) < np.inf \
+            and hi.min(initial=np.inf) > -np.inf:
+        return lo, hi  # the common case in one pass (NaN fails lo <= hi); else say what is wrong
     for name, b in (("lb", lo), ("ub", hi)):
         if b.shape != (n,):
             raise ValueError(f"{name} must have {n} entries (one per MCP variable), got {b.size}")

@@ -125,11 +125,19 @@ class _Pattern:
 
 _PATTERNS: OrderedDict = OrderedDict()
 _PATTERNS_SIZE = 32
+#: Per ``(n, linear_solver)``: the index arrays last analysed and their pattern.
+_LAST_ARRAYS: dict = {}
 
 
 def _pattern_for(n: int, indptr: np.ndarray, indices: np.ndarray, linear_solver: str) -> _Pattern:
     """The cached :class:`_Pattern` of a CSC pattern (keyed by its content, least recently
-    used dropped past :data:`_PATTERNS_SIZE`): the analysis, and the QR's, is done once."""
+    used dropped past :data:`_PATTERNS_SIZE`): the analysis, and the QR's, is done once.
+
+    The same index arrays as last time (a :class:`~gne_racing_env.games.mcp.ParametricMCP`'s,
+    passed to every new solve's system) skip hashing their content (~35 us a solve)."""
+    last = _LAST_ARRAYS.get((n, linear_solver))
+    if last is not None and last[0] is indptr and last[1] is indices:
+        return last[2]
     key = (n, linear_solver, hashlib.blake2b(np.ascontiguousarray(indptr, dtype=np.int64).tobytes()
                                              + np.ascontiguousarray(indices, dtype=np.int64).tobytes(),
                                              digest_size=16).digest())
@@ -140,6 +148,7 @@ def _pattern_for(n: int, indptr: np.ndarray, indices: np.ndarray, linear_solver:
             _PATTERNS.popitem(last=False)
     else:
         _PATTERNS.move_to_end(key)
+    _LAST_ARRAYS[(n, linear_solver)] = (indptr, indices, pattern)  # (holding the arrays: their ids stay theirs)
     return pattern
 
 

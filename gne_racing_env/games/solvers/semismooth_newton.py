@@ -171,7 +171,6 @@ def semismooth_newton(
         lb, ub = check_bounds(lb, ub, z0.size)
         limits = Limits(max_iter, time_limit)
     n = z0.size
-    fb = FischerBurmeister(lb, ub)
     system = NewtonSystem(n, regularization, linear_solver)
     z = z0.copy()
     it = 0
@@ -182,6 +181,7 @@ def semismooth_newton(
                          iterations=it, solve_time=limits.elapsed(), method="semismooth_newton", message=message)
 
     fused = _fused_evaluation(fun, lb, ub)
+    fb = None if fused is not None else FischerBurmeister(lb, ub)
     if fused is not None:
         F, Phi, da, db = fused(z)
     else:
