@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from gne_racing_env.racing import Vehicle, VehicleParams, make_track, vehicle_derivative
+from gne_racing_env.games.jit import compiler_available
 from gne_racing_env.racing.vehicle import rk4
 
 
@@ -127,3 +128,18 @@ def test_bad_input():
         Vehicle(track, dt=-0.1)
     with pytest.raises(ValueError, match="Track"):
         Vehicle("L")
+
+
+def test_the_compiled_simulator_steps_as_the_virtual_machine(monkeypatch):
+    rng = np.random.default_rng(0)
+    track = make_track("L")
+    compiled = Vehicle(track)
+    assert compiled._sim.is_a("External") == compiler_available()
+    monkeypatch.setenv("GNE_RACING_JIT", "off")
+    interpreted = Vehicle(track)
+    assert not interpreted._sim.is_a("External")
+    s = rng.uniform(0.0, track.length, 50)
+    x = np.column_stack([rng.uniform(0, 3, 50), rng.uniform(-0.3, 0.3, 50), s, rng.uniform(-0.3, 0.3, 50),
+                         np.zeros(50), np.zeros(50)])
+    u = rng.uniform([-3, -0.5], [3, 0.5], (50, 2))              # beyond the input box too: clipped
+    np.testing.assert_array_equal(compiled.step(x, u), interpreted.step(x, u))

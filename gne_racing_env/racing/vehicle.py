@@ -23,6 +23,7 @@ numpy arrays, whose per-call overhead dominates at this size (``benchmarks/env_b
 """
 from __future__ import annotations
 
+from contextlib import suppress
 from dataclasses import dataclass, fields
 
 import casadi as ca
@@ -30,6 +31,7 @@ import numpy as np
 
 from ..checks import positive_int
 from ..games.buffered import BufferedFunction
+from ..games.jit import compile_functions, jit_mode
 from .track import Track
 
 __all__ = ["STATE_NAMES", "INPUT_NAMES", "VehicleParams", "vehicle_derivative", "rk4", "Vehicle"]
@@ -184,7 +186,10 @@ class Vehicle:
         """``sim(x[6], u[2], limits[4]) -> x_next``: RK4 with input and speed clipping.
 
         ``limits = [a_min, a_max, delta_max, v_max]`` is an input so that cars differing only
-        in their limits (e.g. top speed) share one batched call.
+        in their limits (e.g. top speed) share one batched call. Compiled to C as
+        :func:`~gne_racing_env.games.jit.jit_mode` says (the L track's, ~4,500 instructions:
+        once per machine and geometry, ~2 s; then 4 us a car-step instead of 15 us, the same
+        numbers bitwise), else CasADi's virtual machine.
         """
         x, u, lim = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("limits", 4)
         u_clipped = ca.vertcat(ca.fmin(ca.fmax(u[0], lim[0]), lim[1]), ca.fmin(ca.fmax(u[1], -lim[2]), lim[2]))
@@ -194,7 +199,11 @@ class Vehicle:
 
         x_next = rk4(self.derivative, x, u_clipped, self.dt, self.substeps, clip_speed)
         # cse: the track lookups of kappa and theta share their wrap and comparisons (-22% ops)
-        return ca.Function("vehicle_sim", [x, u, lim], [x_next], ["x", "u", "limits"], ["x_next"], {"cse": True})
+        sim = ca.Function("vehicle_sim", [x, u, lim], [x_next], ["x", "u", "limits"], ["x_next"], {"cse": True})
+        if jit_mode([sim]) == "now":
+            with suppress(RuntimeError, OSError):  # no compiler, no cache: the virtual machine
+                (sim,) = compile_functions([sim], "vehicle_sim")
+        return sim
 
     def step_batch(self, x: np.ndarray, u: np.ndarray, limits: np.ndarray | None = None) -> np.ndarray:
         """Advance ``n`` cars of this geometry one step: ``x (n, 6)``, ``u (n, 2)``, ``limits (n, 4)``
