@@ -422,11 +422,14 @@ class AlphaEstimator:
         k = len(predictions)
         u = np.clip(predictions, self._low, self._high)
         u_other = self.posterior @ u
-        # each distinct input simulated once (grid points often share one: a gated step, nearest fills)
-        inputs, row = np.unique(np.vstack([u, u_other[None, :]]), axis=0, return_inverse=True)
+        # a run of equal inputs simulated once (grid points often share one: a gated step, nearest fills)
+        first = np.ones(k, dtype=bool)
+        first[1:] = np.any(u[1:] != u[:-1], axis=1)
+        inputs = np.vstack([u[first], u_other])
+        row = np.append(np.cumsum(first) - 1, len(inputs) - 1)
         m = len(inputs)
         steps = np.concatenate([inputs, inputs + [_FD_STEP[0], 0.0], inputs + [0.0, _FD_STEP[1]]])
-        nxt = self._sim.step(np.tile(prev, (3 * m, 1)), steps)
+        nxt = self._sim.step_batch(np.tile(prev, (3 * m, 1)), steps)  # (finite: checked by update)
         base = nxt[:m][:, _COMPARED]
         jac = np.stack([(nxt[m:2 * m][:, _COMPARED] - base) / _FD_STEP[0],
                         (nxt[2 * m:][:, _COMPARED] - base) / _FD_STEP[1]], axis=2)[row]  # (k + 1, 4, 2)
