@@ -134,9 +134,13 @@ def test_the_compiled_simulator_steps_as_the_virtual_machine(monkeypatch):
     rng = np.random.default_rng(0)
     track = make_track("L")
     compiled = Vehicle(track)
+    compiled.step(start_state(track, 1.0, 0.5), np.zeros(2))    # (built at the first step)
     assert compiled._sim.is_a("External") == compiler_available()
+    assert Vehicle(track).step(start_state(track, 1.0, 0.5), np.zeros(2)) is not None
+    assert Vehicle(track)._simulator() is compiled._sim           # built once per process and geometry
     monkeypatch.setenv("GNE_RACING_JIT", "off")
     interpreted = Vehicle(track)
+    interpreted._sim = interpreted._build_simulator()             # (the process's is the compiled one)
     assert not interpreted._sim.is_a("External")
     s = rng.uniform(0.0, track.length, 50)
     x = np.column_stack([rng.uniform(0, 3, 50), rng.uniform(-0.3, 0.3, 50), s, rng.uniform(-0.3, 0.3, 50),

@@ -149,6 +149,10 @@ def _check_steps(dt, substeps):
     return dt, positive_int("substeps", substeps)
 
 
+#: The simulator functions built so far in this process, by geometry (:meth:`Vehicle._simulator`).
+_SIMULATORS: dict[tuple, ca.Function] = {}
+
+
 class Vehicle:
     """A car model on a track: the simulator step and the CasADi prediction model.
 
@@ -167,22 +171,31 @@ class Vehicle:
         self.dt, self.substeps = _check_steps(dt, substeps)
         self._limits = np.array([params.a_min, params.a_max, params.delta_max, params.v_max])
         self._batched: dict[int, BufferedFunction] = {}
-        self._sim = self._simulator()
+        self._sim: ca.Function | None = None  # built at the first step (not needed for the prediction model)
 
     def __getstate__(self):
-        """Pickle/deepcopy without the compiled simulator (it holds C buffers); rebuilt on load."""
+        """Pickle/deepcopy without the simulator (it holds C buffers); taken again at the first step."""
         return {k: v for k, v in self.__dict__.items() if k not in ("_sim", "_batched")}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        self._batched = {}
-        self._sim = self._simulator()
+        self._batched, self._sim = {}, None
 
     def derivative(self, x, u):
         """:func:`vehicle_derivative` with this car's track and parameters."""
         return vehicle_derivative(x, u, self.track, self.params)
 
     def _simulator(self) -> ca.Function:
+        """:meth:`_build_simulator`'s function, built once per process for each geometry (building
+        it takes ~0.3 s: an env or estimator made again reuses it)."""
+        t = self.track
+        key = (type(t).__name__, t.segments.tobytes(), t.width, t.closed, self.params, self.dt, self.substeps)
+        sim = _SIMULATORS.get(key)
+        if sim is None:
+            sim = _SIMULATORS[key] = self._build_simulator()
+        return sim
+
+    def _build_simulator(self) -> ca.Function:
         """``sim(x[6], u[2], limits[4]) -> x_next``: RK4 with input and speed clipping.
 
         ``limits = [a_min, a_max, delta_max, v_max]`` is an input so that cars differing only
@@ -219,6 +232,8 @@ class Vehicle:
             limits = np.broadcast_to(self._limits, (n, 4))
         slot = self._batched.get(n)
         if slot is None:
+            if self._sim is None:
+                self._sim = self._simulator()
             slot = self._batched[n] = BufferedFunction(self._sim.map(n), [(n, 6), (n, 2), (n, 4)], (n, 6))
         return slot(x, u, limits)
 
