@@ -47,6 +47,7 @@ def test_wheel_ships_the_policy_and_no_train_package(installed):
     for model in ("alpha_ppo", "driver_ppo"):
         assert f"agents/models/{model}.zip" in names and f"agents/models/{model}.json" in names
     assert not [n for n in names if n.startswith("train/")]
+    assert "gne_racing_env/games/solvers/newton_loop.c" in names  # the compiled Newton loop's C
     metadata = next(n for n in names if n.endswith("METADATA"))
     assert "License-Expression: MIT" in zipfile.ZipFile(wheel).read(metadata).decode()
 

@@ -56,7 +56,7 @@ def test_the_deadline_stops_ipopt_before_an_iteration_would_pass_it():
     assert deadline.eval([]) == [0]  # no deadline set: never
     deadline.start(10.0)
     assert deadline.eval([]) == [0]  # a fast iteration: 10 s left
-    deadline.limits._last -= 20.0  # an iteration that took 20 s: the next one would end past the deadline
+    deadline.limits.last -= 20.0  # an iteration that took 20 s: the next one would end past the deadline
     assert deadline.eval([]) == [1]
     assert deadline.eval([]) == [1]  # a fast one after it: the next may take as long as the longest
     deadline.start(10.0)  # a new solve forgets the old one's iterations

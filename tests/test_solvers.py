@@ -139,7 +139,7 @@ def test_limits_give_their_status(game):
 def test_the_time_runs_out_when_the_next_iteration_would_end_past_the_limit():
     limits = Limits(max_iter=100, time_limit=10.0)
     assert limits.exceeded() is None
-    limits._last -= 6.0  # an iteration of 6 s
+    limits.last -= 6.0  # an iteration of 6 s
     limits.tick()
     assert limits.longest >= 6.0 and limits.exceeded() is None  # ~0 s spent + 6 s < 10 s
     limits.start -= 5.0  # 5 s spent: the next 6 s iteration would end past the limit

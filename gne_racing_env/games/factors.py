@@ -14,6 +14,7 @@ Players left out get factor 1.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -37,6 +38,9 @@ def factor_matrix(factors: FactorSpec | None, players: Sequence[str], n_shared: 
     for name, value in factors.items():
         if name not in index:
             raise KeyError(f"unknown player {name!r} in factors; players are {list(players)}")
+        if type(value) is float and 0.0 < value < math.inf:  # the common case, without numpy per entry
+            out[index[name]] = value
+            continue
         try:
             entries = np.asarray(value, dtype=float).reshape(-1)
         except (TypeError, ValueError):

@@ -346,11 +346,12 @@ class GNEP:
         for name, sym in self._params.items():
             if name not in params:
                 raise KeyError(f"missing value of parameter {name!r}")
-            v = _vector(params[name], sym.numel(), f"parameter {name!r}")
-            if not np.all(np.isfinite(v)):
-                raise ValueError(f"parameter {name!r} must be finite, got {params[name]!r}")
-            parts.append(v)
-        return np.concatenate(parts) if parts else np.zeros(0)
+            parts.append(_vector(params[name], sym.numel(), f"parameter {name!r}"))
+        packed = np.concatenate(parts) if parts else np.zeros(0)
+        if not np.isfinite(packed).all():
+            name = next(name for name, v in zip(self._params, parts) if not np.isfinite(v).all())
+            raise ValueError(f"parameter {name!r} must be finite, got {params[name]!r}")
+        return packed
 
     def pack(self, sol: Solution) -> np.ndarray:
         """The MCP vector ``z`` of a solution (its ``x`` and duals, in this game's layout)."""
@@ -470,13 +471,13 @@ class GNEP:
 
     def _initial_point(self, guess) -> tuple[np.ndarray, bool]:
         c = self.compiled()
+        if isinstance(guess, Solution):
+            return np.clip(self.pack(guess), c.lb, c.ub), True
         sl = c.slices
         z0 = np.zeros(c.lb.size)
         z0[sum(c.n_x) + sum(c.n_eq):] = COLD_DUAL
         if guess is None:
             return np.clip(z0, c.lb, c.ub), False
-        if isinstance(guess, Solution):
-            return np.clip(self.pack(guess), c.lb, c.ub), True
         if not isinstance(guess, Mapping):
             raise ValueError("initial_guess must be None, a Solution or a dict player -> array")
         unknown = set(guess) - set(self._players)
@@ -513,7 +514,9 @@ def _same_problem(a: tuple, b: tuple) -> bool:
 
 
 def _vector(value, n: int, what: str, broadcast: bool = False) -> np.ndarray:
-    """A float vector of ``n`` entries; a scalar is accepted for ``n == 1`` (any ``n`` if ``broadcast``)."""
+    """A float vector of ``n`` entries (a copy); a scalar is accepted for ``n == 1`` (any ``n`` if ``broadcast``)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
+        return value.copy()  # the hot path: already a float vector
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

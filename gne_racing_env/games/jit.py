@@ -131,18 +131,20 @@ def compiler_available() -> bool:
 
 
 def library_path(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",),
-                 directory: Path | None = None) -> Path:
+                 directory: Path | None = None, extra_source: str = "") -> Path:
     """Where the compiled ``functions`` live in ``directory`` (default :data:`CACHE_DIR`): keyed
-    by a hash of their serialized expression graphs, the compiler flags and the CasADi version."""
+    by a hash of their serialized expression graphs, the compiler flags, the CasADi version and
+    any hand-written C appended to their code (``extra_source``)."""
     digest = hashlib.sha256(" ".join((ca.__version__, *flags)).encode())
     for f in functions:
         digest.update(f.serialize().encode())
+    digest.update(extra_source.encode())
     return (CACHE_DIR if directory is None else directory) / f"{name}_{digest.hexdigest()[:20]}.so"
 
 
-def _write_source(functions: list[ca.Function], lib: Path) -> Path:
+def _write_source(functions: list[ca.Function], lib: Path, extra_source: str = "") -> Path:
     """C source of ``functions`` (common subexpressions eliminated first: ~10% fewer
-    operations on the racing game) next to ``lib``; returns its path."""
+    operations on the racing game), then ``extra_source``, next to ``lib``; returns its path."""
     cg = ca.CodeGenerator(f"{lib.stem}.c", {"with_header": False})
     for f in functions:
         if f.is_a("SXFunction"):
@@ -153,6 +155,9 @@ def _write_source(functions: list[ca.Function], lib: Path) -> Path:
         cg.generate(tmp + os.sep)
         source = lib.with_suffix(f".{os.getpid()}.c")
         os.replace(Path(tmp, f"{lib.stem}.c"), source)
+    if extra_source:
+        with open(source, "a") as f:
+            f.write("\n" + extra_source)
     return source
 
 
@@ -186,10 +191,27 @@ def compile_functions(functions: list[ca.Function], name: str, flags: tuple[str,
     return loaded
 
 
-def _build(functions, name, flags, lib: Path) -> None:
-    """Compile ``functions`` into ``lib``, its digest recorded first (so a library in place
-    always has one)."""
-    source = _write_source(functions, lib)
+def cached_library(functions: list[ca.Function], name: str, flags: tuple[str, ...] = ("-O1",),
+                   extra_source: str = "") -> Path | None:
+    """The path of ``functions`` (with ``extra_source``) compiled into the cache, built now if it
+    is not there (waits for the compiler), for a caller that loads it itself (e.g. ``ctypes``);
+    ``None`` without a safe cache (:func:`safe_cache`). Raises ``RuntimeError`` when compiling
+    or loading fails."""
+    cache = safe_cache()
+    if cache is None:
+        return None
+    lib = library_path(functions, name, flags, cache, extra_source)
+    names = [f.name() for f in functions]
+    if load_library(lib, names) is None:
+        _build(functions, name, flags, lib, extra_source)
+        _load_built(lib, names)
+    return lib
+
+
+def _build(functions, name, flags, lib: Path, extra_source: str = "") -> None:
+    """Compile ``functions`` (and ``extra_source``) into ``lib``, its digest recorded first (so a
+    library in place always has one)."""
+    source = _write_source(functions, lib, extra_source)
     cmd, partial = _compile_command(source, lib, flags)
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -231,10 +253,12 @@ class BackgroundCompile:
     #: A marker older than this (s) is left over from a killed compile and is ignored.
     STALE_MARKER = 1800.0
 
-    def __init__(self, functions: list[ca.Function], name: str, flags: tuple[str, ...] = BACKGROUND_FLAGS):
+    def __init__(self, functions: list[ca.Function], name: str, flags: tuple[str, ...] = BACKGROUND_FLAGS,
+                 extra_source: str = ""):
         self.names = [f.name() for f in functions]
+        self.extra_source = extra_source  # hand-written C appended to the functions' code
         cache = safe_cache()
-        self.lib = library_path(functions, name, flags, cache)
+        self.lib = library_path(functions, name, flags, cache, extra_source)
         self.marker, self.log = self.lib.with_suffix(".building"), self.lib.with_suffix(".log")
         self.failed_marker = self.lib.with_suffix(".failed")
         self._unusable, self._ready = cache is None, None
@@ -249,7 +273,7 @@ class BackgroundCompile:
                     self.marker.unlink()
 
     def _start(self, functions: list[ca.Function], flags: tuple[str, ...]) -> None:
-        source = _write_source(functions, self.lib)
+        source = _write_source(functions, self.lib, self.extra_source)
         try:
             fd = os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         except FileExistsError:  # another process won the race to start it

@@ -25,9 +25,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .buffered import BufferedFunction
-from .jit import BackgroundCompile, compile_functions, jit_mode
-from .solvers import MCPResult, natural_residual, solve_mcp
+from .jit import BackgroundCompile, compile_functions, jit_mode, library_path, safe_cache
+from .solvers import MCPResult, compiled_newton, natural_residual, solve_mcp
 from .solvers.base import check_bounds, check_point
+from .solvers.linalg import _pattern_for
 from .solvers.semismooth_newton import fischer_burmeister_casadi
 
 
@@ -36,9 +37,16 @@ class _BoundResidual:
     gives ``(F, Phi, da, db)`` of the MCP's own ``bounds`` in one evaluation (the
     semismooth Newton's fast path, see :func:`~.solvers.semismooth_newton.fischer_burmeister_casadi`)."""
 
-    def __init__(self, fn: BufferedFunction, lb: np.ndarray, ub: np.ndarray):
+    def __init__(self, fn: BufferedFunction, lb: np.ndarray, ub: np.ndarray, compiled_newton=None):
         self._fn = fn
         self.bounds = (lb, ub)
+        #: The MCP's compiled Newton loop (:class:`~.solvers.compiled_newton.CompiledNewton`) or ``None``.
+        self.compiled_newton = compiled_newton
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The fixed ``theta`` (the bound buffer)."""
+        return self._fn.inputs[1]
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         return self._fn(z)
@@ -121,16 +129,22 @@ class ParametricMCP:
                      ca.Function(f"{name}_J", [z, theta, r, d], [scaled]),
                      ca.Function(f"{name}_P", [z, theta], [P])]
         self.compiled, self._background = False, None
+        self._library = None  # the compiled F and dF/dz's library, once they are compiled
+        self._newton, self._newton_build = None, None  # the compiled Newton loop, its background compile
         mode = "now" if jit else (jit_mode(functions[:2]) if jit is None else None)
         if mode == "now":
             try:
+                cache = safe_cache()
+                self._library = library_path(functions[:2], name, directory=cache) if cache else None
                 functions[:2] = compile_functions(functions[:2], name)
                 self.compiled = True
             except (RuntimeError, OSError):  # the compiler failed, or no cache to write to
+                self._library = None
                 if jit:
                     raise
         elif mode == "background":
             self._background = BackgroundCompile(functions[:2], name)
+        self._built_late = mode == "background"  # (then the compiled loop is built in the background too)
         self._F, self._J, self._P = (BufferedFunction(f) for f in functions)
         self._adopt_compiled()
         self._J_indptr = np.asarray(pattern.colind(), dtype=np.int32)
@@ -147,9 +161,49 @@ class ParametricMCP:
         functions = self._background.poll()
         if functions is not None:
             self._F, self._J = BufferedFunction(functions[0]), BufferedFunction(functions[1])
+            self._library = self._background.lib
             self.compiled, self._background = True, None
         elif self._background.failed:
             self._background = None
+
+    def _compiled_newton(self, wait: bool = False):
+        """The compiled Newton loop (:mod:`.solvers.compiled_newton`) once the MCP is compiled and its
+        Newton matrix is factorized by sparse QR, else ``None``. Its library is built now for an MCP
+        compiled now, in the background for one compiled in the background (``wait``: wait for it);
+        a failed build leaves the Python loop."""
+        if not compiled_newton.enabled():
+            return None
+        if self._newton is not None or self._library is None:
+            return self._newton
+        try:
+            if self._newton_build is None:
+                pattern = _pattern_for(self.n, self._J_indptr, self._J_indices, "auto")
+                if pattern.kind != "qr" or pattern.merge is not None:
+                    self._library = None  # no compiled loop for this MCP
+                    return None
+                self._qr = pattern.qr
+                self._newton_build = compiled_newton.build_in_background(self._qr) if self._built_late \
+                    else compiled_newton.build_now(self._qr)
+            build = self._newton_build
+            if isinstance(build, BackgroundCompile):
+                while wait and build.poll() is None and not build.failed:
+                    time.sleep(0.2)
+                if build.poll() is None:
+                    if build.failed:
+                        self._library = None
+                    return None
+                loop_library = build.lib
+            else:
+                loop_library = build
+            if loop_library is None:
+                self._library = None
+                return None
+            self._newton = compiled_newton.CompiledNewton(
+                loop_library, self._library, self._F.fn.name(), self._J.fn.name(), self._qr,
+                self._J_indptr, self._J_indices, self.n_theta, self.lb, self.ub)
+        except (RuntimeError, OSError, ValueError):
+            self._library = None  # the compiled loop is unavailable: the Python loop stays
+        return self._newton
 
     @property
     def compiling(self) -> bool:
@@ -164,6 +218,7 @@ class ParametricMCP:
         while self._background is not None and time.monotonic() < deadline:
             time.sleep(poll)
             self._adopt_compiled()
+        self._compiled_newton(wait=True)
         return self.compiled
 
     # -- construction from numpy -------------------------------------------------------------
@@ -213,7 +268,8 @@ class ParametricMCP:
             return (lambda z: np.asarray(F(z), dtype=float).reshape(-1)), J
         self._F.inputs[1][:] = th
         self._J.inputs[1][:] = th
-        return _BoundResidual(self._F, self.lb, self.ub), _BoundJacobian(self._J, self._J_indptr, self._J_indices)
+        return (_BoundResidual(self._F, self.lb, self.ub, self._compiled_newton()),
+                _BoundJacobian(self._J, self._J_indptr, self._J_indices))
 
     def residual(self, z, theta=None) -> np.ndarray:
         """``F(z; theta)``, shape ``(n,)``."""

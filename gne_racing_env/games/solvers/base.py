@@ -133,14 +133,20 @@ class Limits:
             raise ValueError(f"time_limit must be > 0 seconds, got {time_limit}")
         self.max_iter = int(max_iter)
         self.time_limit = float(time_limit)
-        self.start = self._last = time.perf_counter()
+        self.start = self.last = time.perf_counter()  # last: the end of the latest iteration
         self.longest = 0.0
         self.used = 0
 
     def tick(self) -> None:
         now = time.perf_counter()
-        self.longest, self._last = max(self.longest, now - self._last), now
+        self.longest, self.last = max(self.longest, now - self.last), now
         self.used += 1
+
+    def charge(self, iterations: int, last: float, longest: float) -> None:
+        """Account for ``iterations`` run elsewhere (the compiled loop), which ended at ``last``
+        (``perf_counter`` seconds) with ``longest`` the longest iteration so far."""
+        self.used += int(iterations)
+        self.last, self.longest = last, longest
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.start

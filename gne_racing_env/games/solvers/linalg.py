@@ -61,7 +61,8 @@ class _CasadiQR:
         b = ca.MX.sym("b", n)
         x = ca.solve(A, b, "qr")
         # the residual's inf-norm flags numerically singular systems (QR does not fail loudly)
-        self._fn = ca.Function("newton_solve", [A, b], [x, ca.norm_inf(ca.mtimes(A, x) - b)])
+        self.expressions = ([A, b], [x, ca.norm_inf(ca.mtimes(A, x) - b)])
+        self._fn = self.function("newton_solve")
         self._a = np.zeros(indices.size)
         self._b = np.zeros(n)
         self._x = np.zeros(n)
@@ -71,6 +72,10 @@ class _CasadiQR:
         self._buf.set_arg(1, memoryview(self._b))
         self._buf.set_res(0, memoryview(self._x))
         self._buf.set_res(1, memoryview(self._r))
+
+    def function(self, name: str) -> ca.Function:
+        """The solve as a CasADi function ``(nonzeros of the permuted A, permuted b) -> (x, ||A x - b||_inf)``."""
+        return ca.Function(name, *self.expressions)
 
     def __call__(self, data: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
         """``(x, ||A x - b||_inf)`` for ``A`` given by its nonzeros ``data`` (original order);

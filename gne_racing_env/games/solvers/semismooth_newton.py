@@ -15,6 +15,10 @@ else a Levenberg–Marquardt direction, else steepest descent; a nonmonotone Arm
 search on the merit ``psi = 0.5 ||Phi||^2`` (reference: the largest of the last
 ``memory`` merits, after Grippo, Lampariello and Lucidi). Fast near a solution: the polishing
 stage after the interior point and the warm-started solver in receding-horizon use.
+
+For an MCP whose compiled functions come with a compiled loop (``fun.compiled_newton``, see
+:mod:`.compiled_newton`) the loop runs in C, one call per solve, and hands back to this one
+only for its rare branches (regularization ladder, Levenberg-Marquardt).
 """
 from __future__ import annotations
 
@@ -181,6 +185,18 @@ def semismooth_newton(
                          iterations=it, solve_time=limits.elapsed(), method="semismooth_newton", message=message)
 
     fused = _fused_evaluation(fun, lb, ub)
+    compiled = getattr(fun, "compiled_newton", None) if fused is not None else None
+    if compiled is not None and not regularization and linear_solver in ("auto", "qr") and not verbose:
+        before = limits.used
+        status, code, z, F = compiled.run(z, fun.theta, limits, tol=tol, memory=memory, armijo=armijo, rho=rho,
+                                          power=power, min_step=min_step, patience=patience, stage_iter=stage_iter)
+        it = limits.used - before
+        if status is not None:
+            nat = natural_residual(z, F, lb, ub)
+            message = _COMPILED_MESSAGES[code].format(nat=nat, tol=tol, stage_iter=stage_iter, patience=patience,
+                                                      min_step=min_step, bound=DIVERGENCE_BOUND)
+            return result(status, z, None if code == _NONFINITE else F, message)
+        # else a rare branch (the regularization ladder, Levenberg-Marquardt): on in Python from z
     fb = None if fused is not None else FischerBurmeister(lb, ub)
     if fused is not None:
         F, Phi, da, db = fused(z)
@@ -253,6 +269,18 @@ def semismooth_newton(
         if np.abs(z).max() > DIVERGENCE_BOUND:
             return result("diverged", z, F, f"iterates diverged (|z| > {DIVERGENCE_BOUND:.0e}): "
                                               "the MCP likely has no solution")
+
+
+#: Messages of the compiled loop's stops (``newton_loop.c``'s codes), as the Python loop's.
+_COMPILED_MESSAGES = {
+    0: "", 1: "natural residual {nat:.3g} > tol {tol:.3g}", 2: "natural residual {nat:.3g} > tol {tol:.3g}",
+    3: "natural residual {nat:.3g} after the stage's {stage_iter} iterations",
+    4: "natural residual not improved by 10% for {patience} iterations (now {nat:.3g})",
+    5: "zero merit gradient: a stationary point of 0.5||Phi||^2, not a solution",
+    6: "line search failed (step < {min_step:g}); natural residual {nat:.3g}",
+    7: "iterates diverged (|z| > {bound:.0e}): the MCP likely has no solution",
+    8: "F is not finite at the start point"}
+_NONFINITE = 8
 
 
 def _descent(grad: np.ndarray, d: np.ndarray | None, rho: float, power: float) -> float | None:
