@@ -105,3 +105,24 @@ def test_the_portfolio_charges_the_compiled_iterations_to_its_shared_limit(mcp):
     res = mcp.solve(_theta(), z0=np.full(N, 0.5), method="auto", warm_start=True, tol=1e-10)
     assert res.converged and res.stages[0].method == "semismooth_newton"
     assert res.iterations == sum(stage.iterations for stage in res.stages) >= 3
+
+
+@pytest.mark.parametrize("options", [{"z0": np.zeros(N)}, {"z0": np.full(N, 0.5), "warm_start": True},
+                                     {"z0": np.zeros(N), "max_iter": 5}])
+def test_the_compiled_interior_point_runs_as_the_python_one(mcp, monkeypatch, options):
+    compiled, python = _both(mcp, monkeypatch, method="interior_point", tol=1e-9, **options)
+    assert compiled.status == python.status
+    assert compiled.iterations == python.iterations
+    np.testing.assert_allclose(compiled.z, python.z, rtol=0, atol=1e-12)
+    if "max_iter" in options:
+        assert compiled.status == "max_iterations" and compiled.iterations == 5
+    else:
+        assert compiled.status == "solved" and mcp.natural_residual(compiled.z, _theta()) <= 1e-9
+
+
+def test_the_cold_portfolio_runs_as_the_python_one(mcp, monkeypatch):
+    compiled, python = _both(mcp, monkeypatch, z0=np.zeros(N), method="auto", tol=1e-10)
+    assert compiled.status == python.status == "solved"
+    assert [(s.method, s.status, s.iterations) for s in compiled.stages] == \
+        [(s.method, s.status, s.iterations) for s in python.stages]
+    np.testing.assert_allclose(compiled.z, python.z, rtol=0, atol=1e-12)

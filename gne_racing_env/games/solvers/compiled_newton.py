@@ -55,6 +55,28 @@ class _Problem(ctypes.Structure):
                 ("longest", ctypes.c_double), ("work", _dp), ("iterations", ctypes.c_longlong)]
 
 
+class _IPState(ctypes.Structure):
+    """``ip_state`` of ``newton_loop.c``."""
+
+    _fields_ = [("eps", ctypes.c_double), ("tau", ctypes.c_double), ("eta", ctypes.c_double),
+                ("loosening", ctypes.c_double), ("stall_divergence", ctypes.c_double), ("best", ctypes.c_double),
+                ("max_inner", ctypes.c_longlong), ("inner", ctypes.c_longlong), ("since_best", ctypes.c_longlong),
+                ("patience", ctypes.c_longlong), ("cut", _dp), ("w", _dp), ("work", _dp)]
+
+
+#: ``ip_solve``'s return codes, as MCP statuses; ``None``: hand back.
+IP_STATUSES = ("solved", "max_iterations", "time_limit", "stalled", "diverged", "nonfinite", "diverged", None)
+
+
+def compiled_for(fun, lb: np.ndarray, ub: np.ndarray) -> "CompiledNewton | None":
+    """``fun``'s compiled loop if it has one and ``lb, ub`` are its MCP's own bounds, else ``None``."""
+    compiled = getattr(fun, "compiled_newton", None)
+    if compiled is None:
+        return None
+    own_lb, own_ub = fun.bounds
+    return compiled if np.array_equal(own_lb, lb) and np.array_equal(own_ub, ub) else None
+
+
 def enabled() -> bool:
     """Whether MCPs use the compiled loop (``GNE_RACING_NEWTON_LOOP``, default on)."""
     return os.environ.get("GNE_RACING_NEWTON_LOOP", "on").strip().lower() != "off"
@@ -133,6 +155,47 @@ class CompiledNewton:
         self._solve.restype = ctypes.c_int
         self._solve.argtypes = [ctypes.POINTER(_Problem), _dp, _dp]
         self._zp, self._Fp = _pointer(self._z, _dp), _pointer(self._F, _dp)
+        self._ip = _IPState()
+        self._w = np.zeros(2 * n)
+        self._ip.w = _pointer(self._w, _dp)
+        self._ip.work = _pointer(keep(np.zeros(20 * n + 2 * nnz)), _dp)
+        self._cut, self._cut_rate = np.zeros(0), None  # the interior point's tightening factors
+        self._ip_solve = self._loop.ip_solve
+        self._ip_solve.restype = ctypes.c_int
+        self._ip_solve.argtypes = [ctypes.POINTER(_Problem), ctypes.POINTER(_IPState), _dp, _dp]
+
+    def _limits_in(self, limits: Limits) -> float:
+        """Copy the shared limits into the problem; returns the C clock's offset to ``perf_counter``."""
+        p = self._p
+        p.max_iter = limits.max_iter - limits.used
+        offset = time.clock_gettime(time.CLOCK_MONOTONIC) - time.perf_counter()
+        p.time_limit, p.start, p.last, p.longest = (limits.time_limit, limits.start + offset,
+                                                    limits.last + offset, limits.longest)
+        return offset
+
+    def run_interior(self, z: np.ndarray, F: np.ndarray, w: np.ndarray, theta: np.ndarray, limits: Limits, *,
+                     tol: float, eps: float, tau: float, eta: float, tightening: float, loosening: float,
+                     max_inner: int, patience: int, stall_divergence: float, inner: int, best: float,
+                     since_best: int) -> tuple:
+        """The interior point's loop from its state ``(z, F, w, eps, inner, best, since_best)``
+        (:func:`~.interior_point.interior_point`): ``(status, code, state)`` with the state reached
+        (``status`` ``None``: continue in Python from it). ``limits`` is charged as in :meth:`run`."""
+        p, s = self._p, self._ip
+        self._theta[:theta.size] = theta
+        self._z[:], self._F[:], self._w[:] = z, F, w
+        if self._cut.size != max_inner + 1 or self._cut_rate != tightening:
+            # scalar by scalar, as the Python loop computes them (numpy's vector exp may round differently)
+            self._cut = np.array([0.0] + [1.0 - np.exp(-tightening * k) for k in range(1, max_inner + 1)])
+            self._cut_rate = tightening
+            s.cut = _pointer(self._cut, _dp)
+        p.tol = tol
+        s.eps, s.tau, s.eta, s.loosening, s.stall_divergence = eps, tau, eta, loosening, stall_divergence
+        s.max_inner, s.inner, s.since_best, s.patience, s.best = max_inner, inner, since_best, patience, best
+        offset = self._limits_in(limits)
+        code = self._ip_solve(ctypes.byref(p), ctypes.byref(s), self._zp, self._Fp)
+        limits.charge(p.iterations, p.last - offset, p.longest)
+        state = (self._z.copy(), self._F.copy(), self._w.copy(), s.eps, s.inner, s.best, s.since_best)
+        return IP_STATUSES[code], code, state
 
     def run(self, z0: np.ndarray, theta: np.ndarray, limits: Limits, *, tol: float, memory: int, armijo: float,
             rho: float, power: float, min_step: float, patience: int,
@@ -145,11 +208,8 @@ class CompiledNewton:
         self._z[:] = z0
         p.tol, p.armijo, p.rho, p.power, p.min_step = tol, armijo, rho, power, min_step
         p.memory, p.patience = memory, patience
-        p.max_iter = limits.max_iter - limits.used
         p.stage_iter = -1 if stage_iter is None else stage_iter
-        offset = time.clock_gettime(time.CLOCK_MONOTONIC) - time.perf_counter()  # the C loop's clock
-        p.time_limit, p.start, p.last, p.longest = (limits.time_limit, limits.start + offset,
-                                                    limits.last + offset, limits.longest)
+        offset = self._limits_in(limits)
         code = self._solve(ctypes.byref(p), self._zp, self._Fp)
         limits.charge(p.iterations, p.last - offset, p.longest)
         return STATUSES[code], code, self._z.copy(), self._F.copy()

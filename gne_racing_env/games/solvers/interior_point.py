@@ -30,6 +30,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from . import compiled_newton
 from .base import DIVERGENCE_BOUND, Limits, MCPResult, check_bounds, check_point, checked_residual, natural_residual
 from .linalg import NewtonSystem
 
@@ -136,6 +137,22 @@ def interior_point(
     w *= mask
     inner = 0
     best, since_best = np.inf, 0
+    compiled = compiled_newton.compiled_for(fun, lb, ub)
+    if compiled is not None and linear_solver in ("auto", "qr") and not verbose:
+        before = limits.used
+        status, code, state = compiled.run_interior(
+            z, F, w, fun.theta, limits, tol=tol, eps=eps, tau=tau, eta=regularization, tightening=tightening,
+            loosening=loosening, max_inner=max_inner, patience=patience, stall_divergence=STALL_DIVERGENCE,
+            inner=inner, best=best, since_best=since_best)
+        it = limits.used - before
+        z, F, w, eps, inner, best, since_best = state
+        gap = gaps(z)
+        if status is not None:
+            nat = natural_residual(z, F, lb, ub)
+            size = max(_amax(z), _amax(w))
+            return result(status, F, _COMPILED_MESSAGES[code].format(
+                nat=nat, tol=tol, best=best, patience=patience, size=size, bound=DIVERGENCE_BOUND))
+        # else a Newton matrix the QR does not solve: on in Python (the regularization ladder)
     while True:
         nat = natural_residual(z, F, lb, ub)
         if nat <= tol:
@@ -191,3 +208,13 @@ def interior_point(
         if size > DIVERGENCE_BOUND:
             return result("diverged", F, f"iterates diverged (|z|, |w| > {DIVERGENCE_BOUND:.0e}): "
                                            "the MCP likely has no solution")
+
+
+#: Messages of the compiled loop's stops (``newton_loop.c``'s ``ip_solve`` codes), as the Python loop's.
+_COMPILED_MESSAGES = {
+    0: "", 1: "natural residual {nat:.3g} > tol {tol:.3g}", 2: "natural residual {nat:.3g} > tol {tol:.3g}",
+    3: "natural residual not below {best:.3g} for {patience} iterations",
+    4: "the residual stalls at {best:.3g} while the iterates grow (|z|, |w| = {size:.1e}): the MCP likely has "
+       "no solution",
+    5: "F became NaN/inf at an interior-point iterate",
+    6: "iterates diverged (|z|, |w| > {bound:.0e}): the MCP likely has no solution"}

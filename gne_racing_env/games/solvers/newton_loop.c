@@ -198,3 +198,143 @@ int ssn_solve(ssn_problem* p, double* z, double* F) {
     if (zmax > p->divergence) return SSN_DIVERGED;
   }
 }
+
+/* ---------------------------------------------------------------------------------------------
+ * The primal-dual interior point of interior_point.py, its loop from the start point on (the
+ * Python side computes the interior start, F there and the first multipliers): the same
+ * arithmetic element by element, the same eps updates (the tightening factors 1 - exp(-t k)
+ * come precomputed from numpy), the same tests and limits. A Newton matrix that the QR does not
+ * solve (the regularization ladder's case) hands back with the state to go on from.
+ */
+enum { IP_SOLVED = 0, IP_MAX_ITERATIONS, IP_TIME_LIMIT, IP_STALLED, IP_STALL_DIVERGED, IP_NONFINITE,
+       IP_DIVERGED, IP_HANDBACK };
+
+typedef struct {
+  double eps, tau, eta, loosening, stall_divergence, best;
+  ssn_int max_inner, inner, since_best, patience;
+  const double* cut;  /* cut[k] = 1 - exp(-tightening k), k = 0..max_inner */
+  double* w;          /* 2n multipliers: lower bounds, then upper bounds (0 where no bound) */
+  double* work;       /* 20 n + 2 nnz doubles */
+} ip_state;
+
+static double ip_gap(const ssn_problem* p, const double* z, ssn_int i) {
+  ssn_int n = p->n;
+  if (i < n) return isfinite(p->lb[i]) ? z[i] - p->lb[i] : 1.0;
+  return isfinite(p->ub[i - n]) ? p->ub[i - n] - z[i - n] : 1.0;
+}
+
+static double ip_mask(const ssn_problem* p, ssn_int i) {
+  return (i < p->n ? isfinite(p->lb[i]) : isfinite(p->ub[i - p->n])) ? 1.0 : 0.0;
+}
+
+static double ip_amax(const double* v, ssn_int n) {
+  double m = 0.0;
+  for (ssn_int i = 0; i < n; ++i) if (fabs(v[i]) > m || isnan(v[i])) m = isnan(v[i]) ? NAN : fabs(v[i]);
+  return m;
+}
+
+/* largest step in (0, 1] with v + a dv >= (1 - tau) v for positive v */
+static double ip_fraction(const double* v, const double* dv, ssn_int m, double tau) {
+  int any = 0;
+  double r = INFINITY;
+  for (ssn_int i = 0; i < m; ++i) {
+    if (dv[i] < 0) {
+      double q = v[i] / -dv[i];
+      if (!any || q < r) r = q;
+      any = 1;
+    }
+  }
+  if (!any) return 1.0;
+  double a = tau * r;
+  return a < 1.0 ? a : 1.0;
+}
+
+int ip_solve(ssn_problem* p, ip_state* s, double* z, double* F) {
+  const ssn_int n = p->n, m = 2 * n;
+  double *r = s->work, *rhs = r + n, *dz = rhs + n, *zn = dz + n, *Fn = zn + n, *Phi = Fn + n,
+         *da = Phi + n, *db = da + n, *b = db + n, *x = b + n, *ones = x + n, *diag = ones + n,
+         *gap = diag + n, *comp = gap + m, *dgap = comp + m, *dw = dgap + m, *A = dw + m, *Ap = A + p->nnz;
+  double* w = s->w;
+  p->iterations = 0;
+  for (ssn_int i = 0; i < n; ++i) ones[i] = 1.0;
+  for (ssn_int i = 0; i < m; ++i) gap[i] = ip_gap(p, z, i);
+  for (;;) {
+    double nat = ssn_natural(p, z, F);
+    if (nat <= p->tol) return IP_SOLVED;
+    if (p->iterations >= p->max_iter) return IP_MAX_ITERATIONS;
+    if (ssn_now() - p->start + p->longest >= p->time_limit) return IP_TIME_LIMIT;
+    if (nat < 0.9 * s->best) {
+      s->best = nat;
+      s->since_best = 0;
+    } else if (s->since_best >= s->patience) {
+      double size = ip_amax(z, n), sw = ip_amax(w, m);
+      if (sw > size) size = sw;  /* Python's max() */
+      return size > s->stall_divergence ? IP_STALL_DIVERGED : IP_STALLED;
+    }
+    s->since_best += 1;
+    double kkt = 0.0;
+    for (ssn_int i = 0; i < n; ++i) r[i] = F[i] - (w[i] - w[i + n]);
+    for (ssn_int i = 0; i < m; ++i) comp[i] = gap[i] * w[i] - s->eps * ip_mask(p, i);
+    {
+      double a = ip_amax(r, n), c = ip_amax(comp, m);
+      kkt = c > a ? c : a;  /* Python's max() */
+    }
+    if (kkt <= s->eps || s->inner >= s->max_inner) {
+      if (kkt <= s->eps) {
+        double e = s->eps * s->cut[s->inner > 1 ? s->inner : 1], floor = 1e-3 * p->tol * p->tol;
+        s->eps = e > floor ? e : floor;
+      } else {
+        double e = s->eps * (1.0 + s->loosening);
+        s->eps = e < 1.0 ? e : 1.0;
+      }
+      s->inner = 0;
+      for (ssn_int i = 0; i < m; ++i) comp[i] = gap[i] * w[i] - s->eps * ip_mask(p, i);
+    }
+    /* reduced Newton system: (J + diag(q_l + q_u) + eta I) dz = cg_u - cg_l - r */
+    double bmax = 0.0;
+    for (ssn_int i = 0; i < n; ++i) {
+      double ql = w[i] / gap[i], qu = w[i + n] / gap[i + n];
+      double d = ql + qu;
+      diag[i] = s->eta != 0.0 ? d + s->eta : d;
+      rhs[i] = comp[i + n] / gap[i + n] - comp[i] / gap[i] - r[i];
+      if (fabs(rhs[i]) > bmax) bmax = fabs(rhs[i]);
+    }
+    {
+      const double* arg[SSN_SLOTS] = {z, p->theta, ones, diag};
+      double* res[SSN_SLOTS] = {A};
+      if (p->jac(arg, res, p->jac_iw, p->jac_w, 0) != 0) return IP_HANDBACK;
+    }
+    {
+      double qres = INFINITY;
+      for (ssn_int k = 0; k < p->nnz; ++k) Ap[k] = A[p->nzmap[k]];
+      for (ssn_int i = 0; i < n; ++i) b[i] = rhs[p->perm[i]];
+      const double* arg[SSN_SLOTS] = {Ap, b};
+      double* res[SSN_SLOTS] = {x, &qres};
+      if (ssn_qr(arg, res, p->qr_iw, p->qr_w, 0) != 0) return IP_HANDBACK;
+      if (!(qres <= 1e-6 * (1.0 + bmax))) return IP_HANDBACK;
+      for (ssn_int i = 0; i < n; ++i) dz[p->perm[i]] = x[i];
+      if (!ssn_finite(dz, n)) return IP_HANDBACK;
+    }
+    for (ssn_int i = 0; i < m; ++i) {
+      double mask = ip_mask(p, i);
+      dgap[i] = (i < n ? dz[i] : -dz[i - n]) * mask;
+      dw[i] = (-comp[i] - w[i] * dgap[i]) / gap[i];
+    }
+    double a_b = ip_fraction(gap, dgap, m, s->tau), a_w = ip_fraction(w, dw, m, s->tau);
+    for (ssn_int i = 0; i < n; ++i) {
+      int bounded = isfinite(p->lb[i]) || isfinite(p->ub[i]);
+      zn[i] = z[i] + (bounded ? a_b : a_w) * dz[i];
+    }
+    int finite = ssn_eval_fb(p, zn, Fn, Phi, da, db);
+    ssn_tick(p);
+    s->inner += 1;
+    if (!finite) return IP_NONFINITE;
+    memcpy(z, zn, n * sizeof(double));
+    memcpy(F, Fn, n * sizeof(double));
+    for (ssn_int i = 0; i < m; ++i) w[i] += a_w * dw[i];
+    for (ssn_int i = 0; i < m; ++i) gap[i] = ip_gap(p, z, i);
+    double size = ip_amax(z, n), sw = ip_amax(w, m);
+    if (sw > size) size = sw;  /* Python's max() */
+    if (size > p->divergence) return IP_DIVERGED;
+  }
+}
