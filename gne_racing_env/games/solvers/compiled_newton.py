@@ -1,4 +1,4 @@
-"""The semismooth Newton loop in C, for MCPs whose ``F`` and Newton matrix are compiled.
+"""The semismooth Newton and interior-point loops in C, for MCPs whose ``F`` and Newton matrix are compiled.
 
 :func:`~.semismooth_newton.semismooth_newton` calls compiled code three times per iteration
 (the residual with its Fischer-Burmeister values, the Newton matrix, the sparse QR) and runs
@@ -12,7 +12,9 @@ compiled with the loop (one small library per pattern, cached like the others,
 The C loop is the Python loop's main path with the same evaluations, tests and limits; where
 the Python loop would take a rare branch (the regularization ladder of a failed QR, the
 Levenberg-Marquardt direction) it hands the current point back and the Python loop goes on
-from there (see ``newton_loop.c``). ``GNE_RACING_NEWTON_LOOP=off`` keeps the Python loop.
+from there (see ``newton_loop.c``). :meth:`CompiledNewton.run_interior` does the same for
+:func:`~.interior_point.interior_point`'s loop (the same arithmetic element by element: the
+same iterates). ``GNE_RACING_NEWTON_LOOP=off`` keeps both loops in Python.
 """
 from __future__ import annotations
 

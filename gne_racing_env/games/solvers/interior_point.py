@@ -22,6 +22,9 @@ inside their bounds; warm start: ``eps`` small, the start kept, multipliers from
 The solve stops when the natural residual of ``z`` is ``<= tol``; it gives up
 (``"stalled"``) after ``patience`` iterations without progress, as ``"diverged"`` when the
 iterates meanwhile grew huge.
+
+For an MCP with a compiled loop (:mod:`.compiled_newton`) the loop after the start runs in C,
+with the same iterates; a Newton matrix its QR does not solve hands back to this loop.
 """
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-/* The semismooth Newton loop of semismooth_newton.py, in C, for MCPs whose F (with its
+/* The semismooth Newton loop of semismooth_newton.py (ssn_solve) and the interior point's loop of
+ * interior_point.py (ip_solve, at the end of this file), in C, for MCPs whose F (with its
  * Fischer-Burmeister values) and Newton matrix are compiled CasADi functions.
  *
  * compiled_newton.py appends this file to CasADi's C code of the sparse-QR solve of one
