@@ -91,6 +91,24 @@ static int ssn_eval_fb(ssn_problem* p, const double* z, double* F, double* Phi, 
   return ssn_finite(F, p->n);
 }
 
+/* x = A^{-1} rhs by the QR of the permuted A (nonzeros A; Ap, b, xp: scratch), accepted as
+ * NewtonSystem.solve accepts it: ||A x - rhs||_inf <= 1e-6 (1 + ||rhs||_inf) and x finite. */
+static int ssn_linear_solve(ssn_problem* p, const double* A, double* Ap, const double* rhs, double* b,
+                            double* xp, double* x) {
+  double bmax = 0.0, qres = INFINITY;
+  for (ssn_int k = 0; k < p->nnz; ++k) Ap[k] = A[p->nzmap[k]];
+  for (ssn_int i = 0; i < p->n; ++i) {
+    b[i] = rhs[p->perm[i]];
+    if (fabs(rhs[i]) > bmax) bmax = fabs(rhs[i]);
+  }
+  const double* arg[SSN_SLOTS] = {Ap, b};
+  double* res[SSN_SLOTS] = {xp, &qres};
+  if (ssn_qr(arg, res, p->qr_iw, p->qr_w, 0) != 0) return 0;
+  if (!(qres <= 1e-6 * (1.0 + bmax))) return 0;
+  for (ssn_int i = 0; i < p->n; ++i) x[p->perm[i]] = xp[i];
+  return ssn_finite(x, p->n);
+}
+
 static void ssn_tick(ssn_problem* p) {
   double now = ssn_now();
   if (now - p->last > p->longest) p->longest = now - p->last;
@@ -152,21 +170,9 @@ int ssn_solve(ssn_problem* p, double* z, double* F) {
       if (s != 0.0) any = 1;
     }
     if (!any) return SSN_STALLED_GRADIENT;
-    /* the direction: QR of the permuted A, solve A d = -Phi, accept as NewtonSystem.solve does */
-    {
-      double bmax = 0.0, qres = INFINITY;
-      for (ssn_int k = 0; k < p->nnz; ++k) Ap[k] = A[p->nzmap[k]];
-      for (ssn_int i = 0; i < n; ++i) {
-        b[i] = -Phi[p->perm[i]];
-        if (fabs(Phi[i]) > bmax) bmax = fabs(Phi[i]);
-      }
-      const double* arg[SSN_SLOTS] = {Ap, b};
-      double* res[SSN_SLOTS] = {x, &qres};
-      if (ssn_qr(arg, res, p->qr_iw, p->qr_w, 0) != 0) return SSN_HANDBACK;
-      if (!(qres <= 1e-6 * (1.0 + bmax))) return SSN_HANDBACK;
-      for (ssn_int i = 0; i < n; ++i) d[p->perm[i]] = x[i];
-      if (!ssn_finite(d, n)) return SSN_HANDBACK;
-    }
+    /* the direction: A d = -Phi (zt: free scratch until the line search) */
+    for (ssn_int i = 0; i < n; ++i) zt[i] = -Phi[i];
+    if (!ssn_linear_solve(p, A, Ap, zt, b, x, d)) return SSN_HANDBACK;
     double slope = ssn_dot(grad, d, n);
     if (!(slope <= -p->rho * pow(ssn_dot(d, d, n), 0.5 * p->power))) return SSN_HANDBACK;
     /* nonmonotone Armijo line search on psi = 0.5 ||Phi||^2 */
@@ -292,30 +298,18 @@ int ip_solve(ssn_problem* p, ip_state* s, double* z, double* F) {
       for (ssn_int i = 0; i < m; ++i) comp[i] = gap[i] * w[i] - s->eps * ip_mask(p, i);
     }
     /* reduced Newton system: (J + diag(q_l + q_u) + eta I) dz = cg_u - cg_l - r */
-    double bmax = 0.0;
     for (ssn_int i = 0; i < n; ++i) {
       double ql = w[i] / gap[i], qu = w[i + n] / gap[i + n];
       double d = ql + qu;
       diag[i] = s->eta != 0.0 ? d + s->eta : d;
       rhs[i] = comp[i + n] / gap[i + n] - comp[i] / gap[i] - r[i];
-      if (fabs(rhs[i]) > bmax) bmax = fabs(rhs[i]);
     }
     {
       const double* arg[SSN_SLOTS] = {z, p->theta, ones, diag};
       double* res[SSN_SLOTS] = {A};
       if (p->jac(arg, res, p->jac_iw, p->jac_w, 0) != 0) return IP_HANDBACK;
     }
-    {
-      double qres = INFINITY;
-      for (ssn_int k = 0; k < p->nnz; ++k) Ap[k] = A[p->nzmap[k]];
-      for (ssn_int i = 0; i < n; ++i) b[i] = rhs[p->perm[i]];
-      const double* arg[SSN_SLOTS] = {Ap, b};
-      double* res[SSN_SLOTS] = {x, &qres};
-      if (ssn_qr(arg, res, p->qr_iw, p->qr_w, 0) != 0) return IP_HANDBACK;
-      if (!(qres <= 1e-6 * (1.0 + bmax))) return IP_HANDBACK;
-      for (ssn_int i = 0; i < n; ++i) dz[p->perm[i]] = x[i];
-      if (!ssn_finite(dz, n)) return IP_HANDBACK;
-    }
+    if (!ssn_linear_solve(p, A, Ap, rhs, b, x, dz)) return IP_HANDBACK;
     for (ssn_int i = 0; i < m; ++i) {
       double mask = ip_mask(p, i);
       dgap[i] = (i < n ? dz[i] : -dz[i - n]) * mask;

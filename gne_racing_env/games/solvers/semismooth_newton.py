@@ -29,7 +29,6 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from . import compiled_newton
 from .base import DIVERGENCE_BOUND, Limits, MCPResult, check_bounds, check_point, checked_residual, natural_residual
 from .linalg import NewtonSystem
 
@@ -186,7 +185,8 @@ def semismooth_newton(
                          iterations=it, solve_time=limits.elapsed(), method="semismooth_newton", message=message)
 
     fused = _fused_evaluation(fun, lb, ub)
-    compiled = compiled_newton.compiled_for(fun, lb, ub) if fused is not None else None
+    # (a fused evaluation means these are the MCP's own bounds: its compiled loop applies)
+    compiled = getattr(fun, "compiled_newton", None) if fused is not None else None
     if compiled is not None and not regularization and linear_solver in ("auto", "qr") and not verbose:
         before = limits.used
         status, code, z, F = compiled.run(z, fun.theta, limits, tol=tol, memory=memory, armijo=armijo, rho=rho,
