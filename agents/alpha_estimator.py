@@ -27,8 +27,10 @@ Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid
 - **Continuation** (``continuation=True``): while the rows are active, the grid points that
   need a prediction are solved by continuation in alpha from one seed -- the reference when
   given (no replica solve), else the most probable replica's own solve -- walking outward
-  along the grid, each solve warm-started from its neighbour's solution at the same states
-  (semismooth Newton only, :data:`CONTINUATION_NEWTON_ITER` iterations at most).
+  along the grid, each solve warm-started from the previous one's solution at the same states
+  (semismooth Newton only, :data:`CONTINUATION_NEWTON_ITER` iterations at most). The walk
+  steps over the grid points below ``min_weight`` (:data:`CONTINUATION_MIN_WEIGHT` by default)
+  instead of solving them on its way.
   Measured on a paper_mc race (seed 1, opponent alpha 0.2): ~5.7 ms per grid point against
   ~15 ms for a replica's solve from its own shifted history, the same first steering within
   3 mrad in 88% of the grid points (the rest mostly at alphas 20 and 50, on other solution
@@ -95,10 +97,19 @@ CONTINUATION_TOL = 1e-4
 #: err@1 s moves by at most 0.05, and the 90% coverage for alpha 0.05 and 0.2 rises from 91-94% to
 #: 98-99%: the portfolio's rescues narrowed those intervals (README, "Reading the opponent").
 CONTINUATION_NEWTON_ITER = 15
+#: ``min_weight``'s default: while the collision rows are active, the replicas below this
+#: posterior weight copy the nearest solved replica's prediction instead of solving.
+MIN_WEIGHT = 0.02
+#: ``min_weight``'s default with ``continuation=True``, whose walk steps over the points below
+#: it. Measured on the alpha_id bench's starts (README, "Reading the opponent"): against 0.02
+#: and a walk through every grid point on its way, the update takes 0.72x the time (20 starts),
+#: with err@1 s and coverage within a race of the old ones. 0.2 learns nothing: it lies above
+#: every weight of the 9-point prior.
+CONTINUATION_MIN_WEIGHT = 0.1
 #: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
 _FD_STEP = np.array([1e-4, 1e-5])
-#: Compared state components: v, e_psi, s, e_y.
-_COMPARED = [0, 1, 2, 3]
+#: Compared state components: the first four, v, e_psi, s, e_y.
+_COMPARED = 4
 
 
 class AlphaEstimator:
@@ -124,7 +135,8 @@ class AlphaEstimator:
         min_weight: while the collision rows are active, only the replicas with at least this
             posterior weight solve (and the most probable one); the others take the prediction
             of the nearest replica (in the grid) that solved, and are warm-started from the first
-            replica's solution. 0 solves them all.
+            replica's solution. 0 solves them all. ``None``: :data:`MIN_WEIGHT`, or
+            :data:`CONTINUATION_MIN_WEIGHT` with ``continuation``.
         continuation: predict the active steps by continuation in alpha from one seed (module
             docstring) instead of one solve per replica from its own history.
         substeps: RK4 sub-steps of the simulator the states come from (the env's 10).
@@ -148,7 +160,7 @@ class AlphaEstimator:
                  input_noise: tuple[float, float] = (0.05, 0.003),
                  observation_noise: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
                  p_other: float = 0.05, other_input_noise: tuple[float, float] = (1.0, 0.1),
-                 outlier_rate: float = 0.05, min_weight: float = 0.02, continuation: bool = False,
+                 outlier_rate: float = 0.05, min_weight: float | None = None, continuation: bool = False,
                  substeps: int = 10, tol: float = 1e-6, time_limit: float = 0.5):
         self.game = agent_game(track, 2, vehicle_params, config, game)
         for name, car in (("ego", ego), ("opponent", opponent)):
@@ -168,6 +180,8 @@ class AlphaEstimator:
         for name, value in (("p_other", p_other), ("outlier_rate", outlier_rate)):
             if not 0.0 < value < 1.0:
                 raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+        if min_weight is None:
+            min_weight = CONTINUATION_MIN_WEIGHT if continuation else MIN_WEIGHT
         if not 0.0 <= min_weight < 1.0:
             raise ValueError(f"min_weight must be in [0, 1), got {min_weight!r}")
         self.outlier_rate, self.min_weight = float(outlier_rate), float(min_weight)
@@ -183,8 +197,8 @@ class AlphaEstimator:
         #: Prior weights of the grid points (log-uniform over the range: cell widths).
         self.prior = widths / widths.sum()
         self.switch_rate, self.p_other_prior = float(switch_rate), float(p_other)
-        self._q = np.diag(np.square([positive_float("input_noise", v) for v in input_noise]))
-        self._q_other = np.diag(np.square([positive_float("other_input_noise", v) for v in other_input_noise]))
+        self._q = np.square([positive_float("input_noise", v) for v in input_noise])  # (diagonals)
+        self._q_other = np.square([positive_float("other_input_noise", v) for v in other_input_noise])
         speed, heading, position = (positive_float("observation_noise", v) for v in observation_noise)
         self._r = 2.0 * np.diag(np.square([speed, heading, position, position]))
         params = self.game.vehicle_params[self.game.players.index(opponent)]
@@ -361,10 +375,10 @@ class AlphaEstimator:
     def _continue(self, x: dict[str, np.ndarray], seed, seed_log_alpha: float, need: np.ndarray) -> np.ndarray:
         """Inputs ``(K, 2)`` (``nan``: not solved) by continuation in alpha from ``seed`` (a solve
         from the projected states ``x`` at ``log alpha = seed_log_alpha``): outward along the
-        grid from the seed's nearest grid point to the farthest point that ``need`` s one, each
-        solve a semismooth Newton warm-started from the previous one (to :data:`CONTINUATION_TOL`,
-        at most :data:`CONTINUATION_NEWTON_ITER` iterations); a failed solve
-        ends its direction. At least one entry is finite."""
+        grid from the seed's nearest grid point through the points that ``need`` one (the others
+        are stepped over), each solve a semismooth Newton warm-started from the previous one (to
+        :data:`CONTINUATION_TOL`, at most :data:`CONTINUATION_NEWTON_ITER` iterations); a failed
+        solve ends its direction. At least one entry is finite."""
         k0 = int(np.argmin(np.abs(self.log_grid - seed_log_alpha)))
         need = need.copy()
         need[k0] = True
@@ -373,9 +387,8 @@ class AlphaEstimator:
         if abs(self.log_grid[k0] - seed_log_alpha) < 1e-12:
             u[k0], reached[k0] = self._applied(seed), seed
         for path in (range(k0, len(self.grid)), range(k0, -1, -1)):
-            wanted = [k for k in path if need[k]]
             guess = seed
-            for k in path[:path.index(wanted[-1]) + 1] if wanted else ():
+            for k in (k for k in path if need[k]):
                 if k not in reached:
                     sol = self.game.solve(x, factors=self.game.alpha_factors(self.opponent, float(self.grid[k])),
                                           initial_guess=guess.solution, method="semismooth_newton",
@@ -421,29 +434,33 @@ class AlphaEstimator:
         """Gaussian log-likelihoods of the observed next state under each prediction and under "other"."""
         k = len(predictions)
         u = np.clip(predictions, self._low, self._high)
-        u_other = self.posterior @ u
-        # a run of equal inputs simulated once (grid points often share one: a gated step, nearest fills)
+        # a run of equal inputs simulated once (grid points often share one: a gated step, nearest
+        # fills); the last simulated input is "other"'s, the posterior-mean prediction
         first = np.ones(k, dtype=bool)
         first[1:] = np.any(u[1:] != u[:-1], axis=1)
-        inputs = np.vstack([u[first], u_other])
-        row = np.append(np.cumsum(first) - 1, len(inputs) - 1)
-        m = len(inputs)
-        steps = np.concatenate([inputs, inputs + [_FD_STEP[0], 0.0], inputs + [0.0, _FD_STEP[1]]])
-        nxt = self._sim.step_batch(np.tile(prev, (3 * m, 1)), steps)  # (finite: checked by update)
-        base = nxt[:m][:, _COMPARED]
-        jac = np.stack([(nxt[m:2 * m][:, _COMPARED] - base) / _FD_STEP[0],
-                        (nxt[2 * m:][:, _COMPARED] - base) / _FD_STEP[1]], axis=2)[row]  # (k + 1, 4, 2)
-        residual = observed[_COMPARED] - base
-        residual[:, 2] = [self.game.track.signed_gap(observed[2], s) if self.game.track.closed else observed[2] - s
-                          for s in base[:, 2]]
-        residual = residual[row]
-        q = np.concatenate([np.repeat(self._q[None], k, axis=0), self._q_other[None]])
-        cov = self._r + jac @ q @ jac.transpose(0, 2, 1)
+        row = np.cumsum(first) - 1
+        m = int(row[-1]) + 2
+        steps = np.empty((3 * m, 2))
+        steps[:m - 1] = u[first]
+        steps[m - 1] = self.posterior @ u
+        steps[m:2 * m] = steps[:m] + [_FD_STEP[0], 0.0]
+        steps[2 * m:] = steps[:m] + [0.0, _FD_STEP[1]]
+        nxt = self._sim.step_batch(np.broadcast_to(prev, (3 * m, 6)), steps)  # (finite: checked by update)
+        base = nxt[:m, :_COMPARED]
+        d_a = (nxt[m:2 * m, :_COMPARED] - base) / _FD_STEP[0]  # columns of B = d x_next / d u
+        d_delta = (nxt[2 * m:, :_COMPARED] - base) / _FD_STEP[1]
+        residual = observed[:_COMPARED] - base
+        residual[:, 2] = self.game.track.signed_gap(observed[2], base[:, 2])
+        # 2R + B Q B' with Q diagonal: the grid's input noise, "other"'s for the last input
+        q_a, q_delta = np.full(m, self._q[0]), np.full(m, self._q[1])
+        q_a[-1], q_delta[-1] = self._q_other
+        cov = self._r + ((q_a[:, None] * d_a)[:, :, None] * d_a[:, None, :]
+                         + (q_delta[:, None] * d_delta)[:, :, None] * d_delta[:, None, :])
         sol = np.linalg.solve(cov, residual[:, :, None])[:, :, 0]
         _, logdet = np.linalg.slogdet(cov)
         loglik = -0.5 * (np.sum(residual * sol, axis=1) + logdet)
-        other = float(loglik[k])
+        other = float(loglik[-1])
         # a step's input may be an outlier for the right alpha (a fallback, another solution
         # branch): each grid point's likelihood is a mixture with the broad one
-        robust = np.logaddexp(np.log1p(-self.outlier_rate) + loglik[:k], np.log(self.outlier_rate) + other)
+        robust = np.logaddexp(np.log1p(-self.outlier_rate) + loglik[row], np.log(self.outlier_rate) + other)
         return robust, other

@@ -16,7 +16,7 @@ from agents import AdaptiveGNEAgent, AlphaEstimator, GNEMPCAgent
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import make_track
-from agents.alpha_estimator import CONTINUATION_NEWTON_ITER
+from agents.alpha_estimator import CONTINUATION_MIN_WEIGHT, CONTINUATION_NEWTON_ITER, MIN_WEIGHT
 from agents.base import CLOSED_LOOP_GAME
 
 #: No wall-clock limits: what the solvers return must not depend on the machine's load.
@@ -117,6 +117,34 @@ def test_continuation_solves_are_capped_newton_solves(game, monkeypatch):
         for sol in solves:
             assert [stage.method for stage in sol.solution.stages] == ["semismooth_newton"]
             assert sol.solution.iterations <= CONTINUATION_NEWTON_ITER
+
+
+def test_the_continuation_walk_steps_over_the_grid_points_it_does_not_need(game, monkeypatch):
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, continuation=True)
+    assert est.min_weight == CONTINUATION_MIN_WEIGHT
+    assert AlphaEstimator("car_0", "car_1", game=game, grid_size=5).min_weight == MIN_WEIGHT
+    env = parallel_env(track="L", n_cars=2)
+    ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
+    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
+    env.reset(options={"initial_states": CLOSE})
+    est.reset()
+    est.update(env.states)
+    states = env.states
+    env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
+    solved = []
+    solve = game.solve
+
+    def recorded(states, **options):
+        solved.append(options["factors"]["car_1"])
+        return solve(states, **options)
+
+    monkeypatch.setattr(game, "solve", recorded)
+    est.posterior = np.array([0.6, 0.05, 0.05, 0.05, 0.25])       # the ends needed, the middle not
+    est.update(env.states, reference=ego.last_act_solution)     # the reference: the ego's alpha = 1 = GRID[2]
+    assert not est.last_gated
+    assert solved == [GRID[4], GRID[0]]                         # up then down from GRID[2], one solve each
+    pred = est.last_predictions
+    np.testing.assert_array_equal(pred[1], pred[0 if np.isfinite(pred[0]).all() else 2])
 
 
 @pytest.mark.parametrize("fast", [False, True], ids=["replicas", "fast"])

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from gne_racing_env.games.jit import compiler_available
 from gne_racing_env.games.solvers.base import natural_residual
 from gne_racing_env.racing.game import GameConfig, RacingGame
 from gne_racing_env.racing.horizon import E_Y, KAPPA_BLEND, S, CarHorizon, SmoothedTrack
@@ -123,7 +124,7 @@ def test_shifted_warm_start_converges_in_a_few_iterations(l_game):
 CLOSE = {"car_0": [2.2, 0.0, 0.2, -0.12, 0.0, 0.0], "car_1": [1.6, 0.0, 0.65, 0.08, 0.0, 0.0]}
 
 
-def test_linearized_collision_rows_converge_to_the_exact_equilibrium(l_game):
+def test_linearized_collision_rows_converge_to_the_exact_equilibrium(l_game, monkeypatch):
     """Sequential convexification: each solve linearizes the collision rows at its initial guess;
     re-solving from the previous solution converges to the exact game's GNE (same sigma), and
     every iterate keeps the cars d_safe apart (the half-planes are inner approximations)."""
@@ -159,6 +160,16 @@ def test_linearized_collision_rows_converge_to_the_exact_equilibrium(l_game):
     np.testing.assert_array_equal(linear.collision_normals(same)["normal_car_0_car_1"].reshape(-1, 2),
                                   np.tile([1.0, 0.0], (linear.horizon, 1)))
     assert l_game.collision_normals(sol.solution.x) == {}                  # exact rows: no parameters
+    # compiled to C (when a compiler is there), bitwise as CasADi's virtual machine computes them
+    assert linear._normals.fn.is_a("External") == compiler_available()
+    monkeypatch.setenv("GNE_RACING_JIT", "off")
+    interpreted = linear._normals_function({car: linear.gnep.variables(car) for car in linear.players})
+    assert not interpreted.fn.is_a("External")
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = {car: v + rng.normal(0.0, 0.3, v.size) for car, v in sol.solution.x.items()}
+        np.testing.assert_array_equal(linear.collision_normals(x)["normal_car_0_car_1"],
+                                      interpreted.all_outputs(*x.values())[0])
     with pytest.raises(ValueError, match="collision"):
         GameConfig(collision="convex")
 

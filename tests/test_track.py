@@ -66,6 +66,13 @@ def test_wrapping_on_the_loop():
                                atol=1e-9)
     assert t.wrap(t.length + 1.5) == pytest.approx(1.5)
     assert make_track("straight").wrap(12.5) == 12.5
+    # the signed gap: shortest on the loop, in [-L/2, L/2); element-wise on arrays, as on floats
+    assert t.signed_gap(0.5, t.length - 0.5) == pytest.approx(1.0) and isinstance(t.signed_gap(0.5, 1.0), float)
+    assert t.signed_gap(t.length - 0.5, 0.5) == pytest.approx(-1.0)
+    gaps = t.signed_gap(1.0, s + 2 * t.length)
+    np.testing.assert_array_equal(gaps, [t.signed_gap(1.0, b + 2 * t.length) for b in s])
+    assert gaps.min() >= -t.length / 2 and gaps.max() < t.length / 2
+    assert make_track("straight").signed_gap(1.0, np.array([3.0, -1.0])).tolist() == [-2.0, 2.0]
 
 
 def test_kappa_values_and_heading_is_centerline_tangent(track):

@@ -82,6 +82,7 @@ class PlayerProblem:
 class _Player:
     name: str
     x: ca.SX
+    n: int  # entries of x
     cost: ca.SX | None = None
     equalities: list[ca.SX] = field(default_factory=list)
     inequalities: list[ca.SX] = field(default_factory=list)
@@ -133,7 +134,9 @@ class GNEP:
         self.jit = jit
         self._players: dict[str, _Player] = {}
         self._params: dict[str, ca.SX] = {}
+        self._param_sizes: dict[str, int] = {}  # (ints: the hot paths ask CasADi nothing)
         self._shared: list[ca.SX] = []
+        self._n_shared = 0
         self._compiled: _Compiled | None = None
         self._derived: dict = {}  # artefacts built from the declaration (see derived)
         self._last_solve: tuple | None = None  # (problem, Solution) of the latest converged solve
@@ -147,12 +150,12 @@ class GNEP:
     @property
     def parameters(self) -> dict[str, int]:
         """Parameter name -> size, in the order added."""
-        return {name: sym.numel() for name, sym in self._params.items()}
+        return dict(self._param_sizes)
 
     @property
     def n_shared(self) -> int:
         """Number of shared rows (entries of ``sigma``)."""
-        return sum(s.numel() for s in self._shared)
+        return self._n_shared
 
     def player_problem(self, player: str) -> PlayerProblem:
         """Player ``player``'s own optimization problem as declared (its variables, cost,
@@ -189,7 +192,7 @@ class GNEP:
             raise ValueError(f"player {name!r} already exists")
         n = positive_int(f"size of player {name!r}", n)
         x = ca.SX.sym(name, n)
-        self._players[name] = _Player(name, x, lb=np.full(n, -np.inf), ub=np.full(n, np.inf))
+        self._players[name] = _Player(name, x, n, lb=np.full(n, -np.inf), ub=np.full(n, np.inf))
         self._invalidate()
         return x
 
@@ -199,8 +202,10 @@ class GNEP:
             raise ValueError(f"parameter name must be a non-empty string, got {name!r}")
         if name in self._params:
             raise ValueError(f"parameter {name!r} already exists")
-        p = ca.SX.sym(name, positive_int(f"size of parameter {name!r}", n))
+        n = positive_int(f"size of parameter {name!r}", n)
+        p = ca.SX.sym(name, n)
         self._params[name] = p
+        self._param_sizes[name] = n
         self._invalidate()
         return p
 
@@ -228,6 +233,7 @@ class GNEP:
         expr = ca.vec(self.expression(s, "shared constraint", self._all_symbols()))
         if expr.numel():
             self._shared.append(expr)
+            self._n_shared += expr.numel()
             self._invalidate()
 
     def add_bounds(self, player: str, lb=-np.inf, ub=np.inf) -> None:
@@ -237,7 +243,7 @@ class GNEP:
         Repeated calls intersect. ``ValueError`` on NaN, a wrong length, or an empty box.
         """
         p = self._player(player)
-        n = p.x.numel()
+        n = p.n
         lo, hi = (_vector(v, n, f"bound of {player!r}", broadcast=True) for v in (lb, ub))
         if np.isnan(lo).any() or np.isnan(hi).any():
             raise ValueError(f"bounds of {player!r} contain NaN")
@@ -328,7 +334,7 @@ class GNEP:
         for name, p in self._players.items():
             if name not in x:
                 raise KeyError(f"missing variables of player {name!r}")
-            parts.append(_vector(x[name], p.x.numel(), f"variables of {name!r}"))
+            parts.append(_vector(x[name], p.n, f"variables of {name!r}"))
         unknown = set(x) - set(self._players)
         if unknown:
             raise KeyError(f"unknown players {sorted(unknown)}; players are {self.players}")
@@ -339,14 +345,14 @@ class GNEP:
         params = {} if params is None else params
         if not isinstance(params, Mapping):
             raise ValueError(f"params must be a dict name -> value, got {type(params).__name__}")
-        unknown = set(params) - set(self._params)
+        unknown = params.keys() - self._param_sizes.keys()
         if unknown:
             raise KeyError(f"unknown parameters {sorted(unknown)}; parameters are {list(self._params)}")
         parts = []
-        for name, sym in self._params.items():
+        for name, n in self._param_sizes.items():
             if name not in params:
                 raise KeyError(f"missing value of parameter {name!r}")
-            parts.append(_vector(params[name], sym.numel(), f"parameter {name!r}"))
+            parts.append(_vector(params[name], n, f"parameter {name!r}"))
         packed = np.concatenate(parts) if parts else np.zeros(0)
         if not np.isfinite(packed).all():
             name = next(name for name, v in zip(self._params, parts) if not np.isfinite(v).all())
@@ -373,9 +379,9 @@ class GNEP:
     def theta_slices(self) -> dict[str, slice]:
         """Where each parameter and the factor block (key ``"factors"``) sit in ``theta``."""
         out, o = {}, 0
-        for name, sym in self._params.items():
-            out[name] = slice(o, o + sym.numel())
-            o += sym.numel()
+        for name, n in self._param_sizes.items():
+            out[name] = slice(o, o + n)
+            o += n
         out["factors"] = slice(o, o + len(self._players) * self.n_shared)
         return out
 
@@ -464,9 +470,9 @@ class GNEP:
         p = self.pack_params(params)
         fac = {name: a[i].copy() for i, name in enumerate(self._players)}
         par, o = {}, 0
-        for name, sym in self._params.items():
-            par[name] = p[o:o + sym.numel()].copy()
-            o += sym.numel()
+        for name, n in self._param_sizes.items():
+            par[name] = p[o:o + n].copy()
+            o += n
         return np.concatenate([p, a.reshape(-1)]), fac, par
 
     def _initial_point(self, guess) -> tuple[np.ndarray, bool]:

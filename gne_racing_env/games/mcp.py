@@ -153,6 +153,7 @@ class ParametricMCP:
         self._P_indptr = np.asarray(sP.colind(), dtype=np.int32)
         self._P_indices = np.asarray(sP.row(), dtype=np.int32)
         self._raw = None
+        self._bound = None  # the latest (F, J, loop) and their bound wrappers (see _bind)
 
     def _adopt_compiled(self) -> None:
         """Switch ``F`` and ``dF/dz`` to the background-compiled library once it is ready."""
@@ -268,8 +269,13 @@ class ParametricMCP:
             return (lambda z: np.asarray(F(z), dtype=float).reshape(-1)), J
         self._F.inputs[1][:] = th
         self._J.inputs[1][:] = th
-        return (_BoundResidual(self._F, self.lb, self.ub, self._compiled_newton()),
-                _BoundJacobian(self._J, self._J_indptr, self._J_indices))
+        functions = (self._F, self._J, self._compiled_newton())
+        if self._bound is None or any(a is not b for a, b in zip(functions, self._bound[0])):
+            # (the wrappers hold no state of their own: built again only when a compiled
+            # library replaced the functions)
+            self._bound = (functions, _BoundResidual(self._F, self.lb, self.ub, functions[2]),
+                           _BoundJacobian(self._J, self._J_indptr, self._J_indices))
+        return self._bound[1], self._bound[2]
 
     def residual(self, z, theta=None) -> np.ndarray:
         """``F(z; theta)``, shape ``(n,)``."""

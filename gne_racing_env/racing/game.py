@@ -249,7 +249,9 @@ class RacingGame:
 
     def _normals_function(self, z: dict) -> BufferedFunction:
         """:meth:`collision_normals` as one CasADi function of every car's variables (the
-        track's positions as in the rows; evaluated in ~25 us against ~120 us in numpy)."""
+        track's positions as in the rows). Compiled to C as
+        :func:`~gne_racing_env.games.jit.jit_mode` says (two cars on the L track: ~6,200
+        instructions, ~3 us a call against ~26 us in the virtual machine and ~120 us in numpy)."""
         pos = {name: car.positions(z[name]) for name, car in self.cars.items()}
         outputs = []
         for a, b in self.pairs:
@@ -259,7 +261,11 @@ class RacingGame:
                 r = ca.norm_2(dp)
                 units.append(ca.if_else(r > 1e-9, dp / ca.fmax(r, 1e-9), ca.DM([1.0, 0.0])))
             outputs.append(ca.vertcat(*units))
-        return BufferedFunction(ca.Function("collision_normals", [z[name] for name in self.players], outputs))
+        normals = ca.Function("collision_normals", [z[name] for name in self.players], outputs, {"cse": True})
+        if jit_mode([normals]) == "now":
+            with suppress(RuntimeError, OSError):  # no compiler, no cache: the virtual machine
+                (normals,) = compile_functions([normals], "collision_normals")
+        return BufferedFunction(normals)
 
     def collision_normals(self, x: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The linearized rows' parameters at the primal ``x`` (``{car: variables}``): per pair

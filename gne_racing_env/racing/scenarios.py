@@ -59,11 +59,18 @@ def cars_in_contact(track: Track, states, params=VehicleParams()) -> bool:
     :func:`start_is_clear`. Cars whose centres are farther apart than their half-diagonals
     together cannot touch (the boxes' circumscribed circles): checked first, without pymunk."""
     rows, per_car = _rows(states, params)
-    reach = np.array([0.5 * np.hypot(p.length, p.width) for p in per_car])
-    i, j = np.triu_indices(len(rows), 1)
-    if np.all(np.hypot(*(rows[i, 4:6] - rows[j, 4:6]).T) > reach[i] + reach[j]):
+    i, j, reach = _pair_reach(tuple((p.length, p.width) for p in per_car))
+    if np.all(np.hypot(*(rows[i, 4:6] - rows[j, 4:6]).T) > reach):
         return False
     return bool(_detect(track, rows, per_car)[1])
+
+
+@lru_cache(maxsize=8)
+def _pair_reach(sizes: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair ``(i, j)`` of cars with these ``(length, width)`` s and the sum of their half-diagonals."""
+    half_diagonal = np.array([0.5 * np.hypot(length, width) for length, width in sizes])
+    i, j = np.triu_indices(len(sizes), 1)
+    return i, j, half_diagonal[i] + half_diagonal[j]
 
 
 def start_is_clear(track: Track, states, params=VehicleParams()) -> bool:

@@ -112,12 +112,13 @@ class Track:
             return np.mod(s, self.length)
         return np.asarray(s, dtype=float) if not np.isscalar(s) else float(s)
 
-    def signed_gap(self, s_a: float, s_b: float) -> float:
-        """``s_a - s_b`` (m); on a closed track the shortest signed distance, in ``[-L/2, L/2)``."""
-        d = float(s_a - s_b)
+    def signed_gap(self, s_a, s_b):
+        """``s_a - s_b`` (m); on a closed track the shortest signed distance, in ``[-L/2, L/2)``.
+        Numbers give a float; arrays an array (element-wise, the same arithmetic)."""
+        d = np.subtract(s_a, s_b, dtype=float)
         if self.closed:
             d = (d + 0.5 * self.length) % self.length - 0.5 * self.length
-        return d
+        return float(d) if d.ndim == 0 else d
 
     def _locate(self, s):
         """(wrapped s, segment index, distance into the segment) for an array of ``s``.
