@@ -115,10 +115,10 @@ class Track:
     def signed_gap(self, s_a, s_b):
         """``s_a - s_b`` (m); on a closed track the shortest signed distance, in ``[-L/2, L/2)``.
         Numbers give a float; arrays an array (element-wise, the same arithmetic)."""
-        d = np.subtract(s_a, s_b, dtype=float)
+        d = s_a - s_b
         if self.closed:
             d = (d + 0.5 * self.length) % self.length - 0.5 * self.length
-        return float(d) if d.ndim == 0 else d
+        return d if isinstance(d, np.ndarray) else float(d)
 
     def _locate(self, s):
         """(wrapped s, segment index, distance into the segment) for an array of ``s``.
