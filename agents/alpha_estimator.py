@@ -101,10 +101,10 @@ CONTINUATION_NEWTON_ITER = 15
 #: posterior weight copy the nearest solved replica's prediction instead of solving.
 MIN_WEIGHT = 0.02
 #: ``min_weight``'s default with ``continuation=True``, whose walk steps over the points below
-#: it. Measured on the alpha_id bench's starts (README, "Reading the opponent"): against 0.02
-#: and a walk through every grid point on its way, the update takes 0.72x the time (20 starts),
-#: with err@1 s and coverage within a race of the old ones. 0.2 learns nothing: it lies above
-#: every weight of the 9-point prior.
+#: it. Measured on the alpha_id bench (README, "Reading the opponent"): against 0.02 and a walk
+#: through every grid point on its way, the update takes 0.5-0.74x the time (100 starts per
+#: opponent kind: 1.3-2.7 ms for the GNE opponents), err@1 s stays within 0.06 of the old one and
+#: coverage within two races. 0.2 learns nothing: it lies above every weight of the 9-point prior.
 CONTINUATION_MIN_WEIGHT = 0.1
 #: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
 _FD_STEP = np.array([1e-4, 1e-5])
