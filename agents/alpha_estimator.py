@@ -35,10 +35,12 @@ Method: a discrete Bayesian filter (hidden Markov model) over a log-uniform grid
   ~15 ms for a replica's solve from its own shifted history, the same first steering within
   3 mrad in 88% of the grid points (the rest mostly at alphas 20 and 50, on other solution
   branches). The replica at the right alpha is then no longer the opponent's own computation
-  unless it is the seed. Without a reference, when the most probable replica cannot plan (it
-  falls back), every grid point predicts its fallback input and the step carries no information:
-  one solve per replica from its own history cost up to ~6 s on such a step (a training race
-  against the blind MPC, every replica at its 0.5 s limit).
+  unless it is the seed. Without a reference (e.g. the ego did not plan) the seed is the most
+  probable replica's capped warm solve (the same semismooth Newton, from its previous solution
+  shifted; its full plan only before it has one). When that fails, the step carries no
+  information: the filter only forgets. A full plan there, cold start included, cost 106-164
+  ms (alpha_id bench, blind MPC), and one solve per replica from its own history up to ~6 s (a
+  training race against the blind MPC, every replica at its 0.5 s limit).
 - **Likelihood**. Each predicted input is pushed through the simulator step
   (:meth:`~gne_racing_env.racing.vehicle.Vehicle.step`, the env's 10-sub-step RK4, with its
   input and speed clipping) from the previous observed state and compared with the observed
@@ -103,8 +105,9 @@ MIN_WEIGHT = 0.02
 #: ``min_weight``'s default with ``continuation=True``, whose walk steps over the points below
 #: it. Measured on the alpha_id bench (README, "Reading the opponent"): against 0.02 and a walk
 #: through every grid point on its way, the update takes 0.5-0.74x the time (100 starts per
-#: opponent kind: 1.3-2.7 ms for the GNE opponents), err@1 s stays within 0.06 of the old one and
-#: coverage within two races. 0.2 learns nothing: it lies above every weight of the 9-point prior.
+#: opponent kind: 1.3-2.7 ms for the GNE opponents, 1.7-3.5 ms in a slower hour), err@1 s stays
+#: within 0.06 of the old one and coverage within two races. 0.2 learns nothing: it lies above
+#: every weight of the 9-point prior.
 CONTINUATION_MIN_WEIGHT = 0.1
 #: Finite-difference step of ``d x_next / d u`` ([m/s^2, rad]).
 _FD_STEP = np.array([1e-4, 1e-5])
@@ -303,14 +306,20 @@ class AlphaEstimator:
 
     def _filter(self, prev: dict[str, np.ndarray], x: dict[str, np.ndarray], reference) -> None:
         predictions = self._predict(prev, reference)
-        self.last_predictions = predictions
-        loglik, loglik_other = self._loglik(prev[self.opponent], x[self.opponent], predictions)
         # forgetting: the opponent may have re-drawn its alpha (and its kind) from the prior
         h = self.switch_rate
         belief = (1 - self.p_other) * self.posterior
         belief = (1 - h) * belief + h * (1 - self.p_other_prior) * self.prior
         other = (1 - h) * self.p_other + h * self.p_other_prior
         predicted = belief / belief.sum()
+        if predictions is None:  # nothing predicted (see _predict): the forgetting alone
+            self.last_predictions = np.full((len(self.grid), 2), np.nan)
+            self.posterior, self.p_other = predicted, float(other / (other + belief.sum()))
+            self.last_information = 0.0
+            self.information.append(0.0)
+            return
+        self.last_predictions = predictions
+        loglik, loglik_other = self._loglik(prev[self.opponent], x[self.opponent], predictions)
         with np.errstate(divide="ignore"):
             log_joint = np.log(belief) + loglik
         log_other = np.log(other) + loglik_other
@@ -325,8 +334,9 @@ class AlphaEstimator:
         self.information.append(self.last_information)
         self.informative |= self.last_information > INFORMATIVE_NATS
 
-    def _predict(self, prev: dict[str, np.ndarray], reference) -> np.ndarray:
-        """Every grid point's input ``(K, 2)`` at the previous states (module docstring)."""
+    def _predict(self, prev: dict[str, np.ndarray], reference) -> np.ndarray | None:
+        """Every grid point's input ``(K, 2)`` at the previous states (module docstring);
+        ``None`` when continuation has no seed (the step tells nothing)."""
         pilot = self.replicas[0]
         # the opponent plans from these states (not off track, no contact): only needed with a
         # reference or for continuation
@@ -344,6 +354,8 @@ class AlphaEstimator:
             return self._nearest(self._continue(pilot.project(prev), reference, self._log_alpha(reference), need))
         first = int(np.argmax(self.posterior))
         pilot = self.replicas[first]
+        if self.continuation and planned and pilot.last_solution is not None:
+            return self._continue_from_pilot(pilot.project(prev), pilot, first, need)
         u = np.full((len(self.replicas), 2), np.nan)
         u[first] = pilot.act(prev)
         self.solves += 1
@@ -372,6 +384,30 @@ class AlphaEstimator:
             replica.last_solution = sol
         return self._nearest(u)
 
+    def _continue_from_pilot(self, x: dict[str, np.ndarray], pilot: GNEMPCAgent, k: int,
+                             need: np.ndarray) -> np.ndarray | None:
+        """Continuation without a reference: the seed is ``pilot``'s (grid point ``k``) capped warm
+        solve from the projected states ``x``; ``None`` when it fails."""
+        seed = self._capped_solve(x, k, self.game.shift(pilot.last_solution, x))
+        if not seed.converged:
+            self.last_gated = False
+            return None
+        self.last_gated = bool(np.max(seed.solution.sigma, initial=0.0) <= SIGMA_INACTIVE)
+        if self.last_gated:
+            for replica in self.replicas:
+                replica.last_solution = seed
+            return np.tile(self._applied(seed), (len(self.replicas), 1))
+        return self._nearest(self._continue(x, seed, self.log_grid[k], need))
+
+    def _capped_solve(self, x: dict[str, np.ndarray], k: int, guess) -> RacingSolution:
+        """Grid point ``k``'s game from the projected states ``x`` by semismooth Newton from
+        ``guess`` (a :class:`~gne_racing_env.games.Solution`), to :data:`CONTINUATION_TOL` in at most
+        :data:`CONTINUATION_NEWTON_ITER` iterations."""
+        self.solves += 1
+        return self.game.solve(x, factors=self.game.alpha_factors(self.opponent, float(self.grid[k])),
+                               initial_guess=guess, method="semismooth_newton", tol=max(self.tol, CONTINUATION_TOL),
+                               max_iter=CONTINUATION_NEWTON_ITER, time_limit=self.time_limit)
+
     def _continue(self, x: dict[str, np.ndarray], seed, seed_log_alpha: float, need: np.ndarray) -> np.ndarray:
         """Inputs ``(K, 2)`` (``nan``: not solved) by continuation in alpha from ``seed`` (a solve
         from the projected states ``x`` at ``log alpha = seed_log_alpha``): outward along the
@@ -390,11 +426,7 @@ class AlphaEstimator:
             guess = seed
             for k in (k for k in path if need[k]):
                 if k not in reached:
-                    sol = self.game.solve(x, factors=self.game.alpha_factors(self.opponent, float(self.grid[k])),
-                                          initial_guess=guess.solution, method="semismooth_newton",
-                                          tol=max(self.tol, CONTINUATION_TOL), max_iter=CONTINUATION_NEWTON_ITER,
-                                          time_limit=self.time_limit)
-                    self.solves += 1
+                    sol = self._capped_solve(x, k, guess.solution)
                     if not sol.converged:
                         break
                     u[k], reached[k] = self._applied(sol), sol

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from agents import AdaptiveGNEAgent, AlphaEstimator, GNEMPCAgent
+from agents import AdaptiveGNEAgent, AlphaEstimator, GNEMPCAgent, alpha_estimator
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.track import make_track
@@ -145,6 +145,35 @@ def test_the_continuation_walk_steps_over_the_grid_points_it_does_not_need(game,
     assert solved == [GRID[4], GRID[0]]                         # up then down from GRID[2], one solve each
     pred = est.last_predictions
     np.testing.assert_array_equal(pred[1], pred[0 if np.isfinite(pred[0]).all() else 2])
+
+
+def test_continuation_without_a_reference_seeds_from_a_capped_warm_solve(game, monkeypatch):
+    """No reference (e.g. the ego did not plan): the most probable replica's capped warm solve
+    seeds the walk; when it fails the step tells nothing and the filter only forgets."""
+    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, continuation=True)
+    env = parallel_env(track="L", n_cars=2)
+    ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
+    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
+    env.reset(options={"initial_states": CLOSE})
+    est.reset()
+    est.update(env.states)
+
+    def step():
+        states = env.states
+        env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
+        return est.update(env.states)                            # no reference
+
+    for _ in range(4):
+        step()
+    assert est.informative and est.posterior.argmax() == 1      # it reads the opponent without one
+    solves = est.solves
+    monkeypatch.setattr(alpha_estimator, "CONTINUATION_NEWTON_ITER", 0)  # every capped solve fails
+    posterior, p_other, h = est.posterior.copy(), est.p_other, est.switch_rate
+    assert step() == 0.0 and est.last_information == 0.0
+    assert est.solves == solves + 1 and np.isnan(est.last_predictions).all()  # the seed only, no full plan
+    belief = (1 - h) * (1 - p_other) * posterior + h * (1 - est.p_other_prior) * est.prior
+    np.testing.assert_allclose(est.posterior, belief / belief.sum(), rtol=1e-12)
+    assert est.p_other == pytest.approx((1 - h) * p_other + h * est.p_other_prior, rel=1e-12)
 
 
 @pytest.mark.parametrize("fast", [False, True], ids=["replicas", "fast"])
