@@ -344,10 +344,7 @@ class AlphaEstimator:
         if reference is not None and planned:  # (else the opponent brakes: the replicas say so, unsolved)
             self._check_reference(reference, pilot.project(prev))
             if np.max(reference.solution.sigma, initial=0.0) <= SIGMA_INACTIVE:
-                self.last_gated = True
-                for replica in self.replicas:
-                    replica.last_solution = reference
-                return np.tile(self._applied(reference), (len(self.replicas), 1))
+                return self._gate(reference)
         need = self.posterior >= self.min_weight
         if self.continuation and planned and reference is not None:
             self.last_gated = False
@@ -392,12 +389,18 @@ class AlphaEstimator:
         if not seed.converged:
             self.last_gated = False
             return None
-        self.last_gated = bool(np.max(seed.solution.sigma, initial=0.0) <= SIGMA_INACTIVE)
-        if self.last_gated:
-            for replica in self.replicas:
-                replica.last_solution = seed
-            return np.tile(self._applied(seed), (len(self.replicas), 1))
+        if np.max(seed.solution.sigma, initial=0.0) <= SIGMA_INACTIVE:
+            return self._gate(seed)
+        self.last_gated = False
         return self._nearest(self._continue(x, seed, self.log_grid[k], need))
+
+    def _gate(self, sol: RacingSolution) -> np.ndarray:
+        """A solve with inactive collision rows (the gate): its input is every grid point's
+        prediction, and it is every replica's next warm start."""
+        self.last_gated = True
+        for replica in self.replicas:
+            replica.last_solution = sol
+        return np.tile(self._applied(sol), (len(self.replicas), 1))
 
     def _capped_solve(self, x: dict[str, np.ndarray], k: int, guess) -> RacingSolution:
         """Grid point ``k``'s game from the projected states ``x`` by semismooth Newton from

@@ -119,18 +119,31 @@ def test_continuation_solves_are_capped_newton_solves(game, monkeypatch):
             assert sol.solution.iterations <= CONTINUATION_NEWTON_ITER
 
 
-def test_the_continuation_walk_steps_over_the_grid_points_it_does_not_need(game, monkeypatch):
+def close_continuation_race(game):
+    """A ``continuation`` estimator on the CLOSE start after its first update, and ``act()``: one
+    env step of the ego (alpha 1) and the opponent (GRID[1]), returning the new states and the
+    ego's plan from the previous ones (the estimator's reference)."""
     est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, continuation=True)
-    assert est.min_weight == CONTINUATION_MIN_WEIGHT
-    assert AlphaEstimator("car_0", "car_1", game=game, grid_size=5).min_weight == MIN_WEIGHT
     env = parallel_env(track="L", n_cars=2)
     ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
     opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
     env.reset(options={"initial_states": CLOSE})
     est.reset()
     est.update(env.states)
-    states = env.states
-    env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
+
+    def act():
+        states = env.states
+        env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
+        return env.states, ego.last_act_solution
+
+    return est, act
+
+
+def test_the_continuation_walk_steps_over_the_grid_points_it_does_not_need(game, monkeypatch):
+    est, act = close_continuation_race(game)
+    assert est.min_weight == CONTINUATION_MIN_WEIGHT
+    assert AlphaEstimator("car_0", "car_1", game=game, grid_size=5).min_weight == MIN_WEIGHT
+    states, reference = act()
     solved = []
     solve = game.solve
 
@@ -140,7 +153,7 @@ def test_the_continuation_walk_steps_over_the_grid_points_it_does_not_need(game,
 
     monkeypatch.setattr(game, "solve", recorded)
     est.posterior = np.array([0.6, 0.05, 0.05, 0.05, 0.25])       # the ends needed, the middle not
-    est.update(env.states, reference=ego.last_act_solution)     # the reference: the ego's alpha = 1 = GRID[2]
+    est.update(states, reference=reference)                     # the reference: the ego's alpha = 1 = GRID[2]
     assert not est.last_gated
     assert solved == [GRID[4], GRID[0]]                         # up then down from GRID[2], one solve each
     pred = est.last_predictions
@@ -150,18 +163,10 @@ def test_the_continuation_walk_steps_over_the_grid_points_it_does_not_need(game,
 def test_continuation_without_a_reference_seeds_from_a_capped_warm_solve(game, monkeypatch):
     """No reference (e.g. the ego did not plan): the most probable replica's capped warm solve
     seeds the walk; when it fails the step tells nothing and the filter only forgets."""
-    est = AlphaEstimator("car_0", "car_1", game=game, grid_size=5, time_limit=NO_LIMIT, continuation=True)
-    env = parallel_env(track="L", n_cars=2)
-    ego = GNEMPCAgent("car_0", alpha=1.0, game=game, time_limit=NO_LIMIT)
-    opponent = GNEMPCAgent("car_1", alpha=GRID[1], game=game, time_limit=NO_LIMIT)
-    env.reset(options={"initial_states": CLOSE})
-    est.reset()
-    est.update(env.states)
+    est, act = close_continuation_race(game)
 
     def step():
-        states = env.states
-        env.step({"car_0": ego.act(states), "car_1": opponent.act(states)})
-        return est.update(env.states)                            # no reference
+        return est.update(act()[0])                              # no reference
 
     for _ in range(4):
         step()
