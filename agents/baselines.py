@@ -37,7 +37,9 @@ class BestResponseMPC:
 
     ``min -s_N + beta/2 sum ||u_k||^2`` over the car's horizon variables, subject to its
     dynamics, lane rows and bounds and ``d_safe^2 - ||p_k - q^j_k||^2 <= 0`` for every other car ``j``
-    and ``k = 1..N``, where ``q^j_k`` are given positions (m). IPOPT through CasADi, built once.
+    and ``k = 1..N``, where ``q^j_k`` are given positions (m). IPOPT through CasADi, built once
+    and compiled to C in the background (:class:`~gne_racing_env.games.jit.CompiledNlpsol`: two
+    cars, 11 ms per solve in CasADi's virtual machine, 7 ms compiled).
     """
 
     def __init__(self, game: RacingGame, car: str):
@@ -53,7 +55,7 @@ class BestResponseMPC:
         dyn, lane = model.dynamics(z, x0), model.lane_rows(z)
         nlp = {"x": z, "p": ca.vertcat(x0, others), "f": -model.progress(z) + game.beta / 2 * model.effort(z),
                "g": ca.vertcat(dyn, lane, *collision)}
-        self.solver = ipopt_solver(f"best_response_{car}", nlp, tol=1e-8, max_iter=200)
+        self.solver = ipopt_solver(f"best_response_{car}", nlp, compiled=True, tol=1e-8, max_iter=200)
         self.lbg = np.concatenate([np.zeros(dyn.numel()), np.full(lane.numel() + len(collision), -np.inf)])
         self.ubg = np.zeros(dyn.numel() + lane.numel() + len(collision))
 

@@ -404,3 +404,42 @@ def test_one_evaluation_gives_what_the_solvers_computed_in_numpy(jit):
         expected[J.indices == np.repeat(np.arange(4), np.diff(J.indptr))] += d
         np.testing.assert_array_equal(jac.scaled_values(point, r, d), expected)
         np.testing.assert_array_equal(jac.values(point), J.data)  # unscaled again after a scaled call
+
+
+def _hs071():
+    """Hock-Schittkowski 71 (IPOPT's own example): its optimum is known to 8 digits."""
+    x = ca.SX.sym("x", 4)
+    f = x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2]
+    g = ca.vertcat(x[0] * x[1] * x[2] * x[3], ca.sumsqr(x))
+    return {"x": x, "f": f, "g": g}, dict(x0=[1, 5, 5, 1], lbx=1, ubx=5, lbg=[25, 40], ubg=[ca.inf, 40])
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_an_nlp_solver_runs_in_the_virtual_machine_until_its_library_is_ready(background_only):
+    from gne_racing_env.games.ipopt import ipopt_solver
+
+    nlp, bounds = _hs071()
+    plain = ipopt_solver("hs071_vm", nlp, tol=1e-10)(**bounds)
+    solver = ipopt_solver("hs071", nlp, compiled=True, tol=1e-10)
+    first = solver(**bounds)  # the background compile has just started: CasADi's virtual machine
+    assert solver.stats()["success"]
+    assert solver.wait_compiled(timeout=120) and solver.compiled and not solver.compiling
+    assert sorted(p.suffix for p in background_only.glob("hs071_*")) == [".sha256", ".so"]
+    again = solver(**bounds)  # now the library
+    assert solver.stats()["success"] and solver.stats()["iter_count"] > 0
+    for r in (first, again):
+        np.testing.assert_allclose(np.asarray(r["x"]).ravel(), [1.0, 4.74299963, 3.82114998, 1.37940829], atol=1e-7)
+        assert float(r["f"]) == pytest.approx(17.0140173, abs=1e-6)
+        np.testing.assert_allclose(np.asarray(r["x"]), np.asarray(plain["x"]), atol=1e-12)
+    assert ipopt_solver("hs071", nlp, compiled=True, tol=1e-10).compiled  # the next one loads the cache at once
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_an_nlp_solver_whose_compile_fails_keeps_the_virtual_machine(background_only, monkeypatch):
+    from gne_racing_env.games.ipopt import ipopt_solver
+
+    monkeypatch.setenv("CC", "false")
+    nlp, bounds = _hs071()
+    solver = ipopt_solver("hs071_broken", nlp, compiled=True, tol=1e-10)
+    assert not solver.wait_compiled(timeout=60, poll=0.05) and not solver.compiled and not solver.compiling
+    assert float(solver(**bounds)["f"]) == pytest.approx(17.0140173, abs=1e-6) and solver.stats()["success"]

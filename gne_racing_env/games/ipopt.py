@@ -10,6 +10,7 @@ import sys
 
 import casadi as ca
 
+from .jit import CompiledNlpsol
 from .solvers.base import Limits
 
 #: The time limit (s) standing for a spent one: ``Limits`` takes only positive limits.
@@ -59,12 +60,14 @@ class Deadline(ca.Callback):
         return [1 if self.limits.exceeded() == "time_limit" else 0]
 
 
-def ipopt_solver(name: str, nlp: dict, deadline: Deadline | None = None, **options) -> ca.Function:
+def ipopt_solver(name: str, nlp: dict, deadline: Deadline | None = None, compiled: bool = False,
+                 **options) -> ca.Function | CompiledNlpsol:
     """``ca.nlpsol(name, "ipopt", nlp)`` printing nothing; ``options`` are IPOPT's own
     (``tol=1e-8``, ``max_iter=200``, ...), passed as ``ipopt.<option>``; ``deadline``: a
-    :class:`Deadline` that can stop a solve."""
+    :class:`Deadline` that can stop a solve; ``compiled``: a :class:`~.jit.CompiledNlpsol`
+    (its functions compiled to C by the project's policy; for the NLPs solved every race step)."""
     opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
             **{f"ipopt.{key}": value for key, value in options.items()}}
     if deadline is not None:
         opts["iteration_callback"] = deadline
-    return ca.nlpsol(name, "ipopt", nlp, opts)
+    return CompiledNlpsol(name, "ipopt", nlp, opts) if compiled else ca.nlpsol(name, "ipopt", nlp, opts)

@@ -340,3 +340,61 @@ def jit_mode(functions: list[ca.Function]) -> str | None:
     if mode == "auto" and JIT_INSTRUCTIONS[1] < total <= JIT_BACKGROUND_MAX:
         return "background" if safe_cache() is not None else None
     return None
+
+
+class CompiledNlpsol:
+    """``ca.nlpsol(name, plugin, nlp, options)`` that runs compiled as soon as it can.
+
+    The NLP's functions (its oracle and every derivative the plugin asked for) are compiled by
+    :func:`jit_mode`'s policy: now, in the background (:class:`BackgroundCompile`; CasADi's
+    virtual machine until the library is ready, then the library), or never. Called like the
+    ``ca.Function`` it wraps; :meth:`stats` are those of the last call. Measured on the two-car
+    racing game's weighted-potential NLP (IPOPT, 163k instructions): 43 ms per cold start in the
+    virtual machine, 10 ms compiled (docs/realtime.md).
+    """
+
+    def __init__(self, name: str, plugin: str, nlp: dict, options: dict):
+        self._name, self._plugin, self._options = name, plugin, options
+        self._solver = self._last = ca.nlpsol(name, plugin, nlp, options)
+        functions = [self._solver.oracle()] + [self._solver.get_function(f) for f in self._solver.get_function()]
+        mode, self._background, lib = jit_mode(functions), None, None
+        if mode == "now":
+            with contextlib.suppress(RuntimeError, OSError):
+                lib = cached_library(functions, name)
+        elif mode == "background":
+            self._background = BackgroundCompile(functions, name)
+        self._compiled = lib is not None
+        if self._compiled:
+            self._solver = ca.nlpsol(name, plugin, str(lib), options)
+
+    def solver(self) -> ca.Function:
+        """The compiled solver once its library exists (adopted here), else the virtual machine's."""
+        if not self._compiled and self._background is not None and self._background.poll() is not None:
+            self._solver = ca.nlpsol(self._name, self._plugin, str(self._background.lib), self._options)
+            self._compiled = True
+        return self._solver
+
+    def __call__(self, **arguments) -> dict:
+        self._last = self.solver()
+        return self._last(**arguments)
+
+    def stats(self) -> dict:
+        return self._last.stats()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the solver runs compiled (checks the background compile)."""
+        self.solver()
+        return self._compiled
+
+    @property
+    def compiling(self) -> bool:
+        """Whether a background compile may still bring the library."""
+        return self._background is not None and not self.compiled and not self._background.failed
+
+    def wait_compiled(self, timeout: float = 900.0, poll: float = 0.5) -> bool:
+        """Wait up to ``timeout`` s for the compiled solver; returns whether it runs compiled."""
+        deadline = time.monotonic() + timeout
+        while self.compiling and time.monotonic() < deadline:
+            time.sleep(poll)
+        return self.compiled

@@ -52,7 +52,7 @@ from ..games import GNEP, Solution, factor_matrix
 from ..games.buffered import BufferedFunction
 from ..games.gnep import COLD_DUAL
 from ..games.ipopt import Deadline, ipopt_solver
-from ..games.jit import BackgroundCompile, compile_functions, jit_mode, library_path
+from ..games.jit import CompiledNlpsol, compile_functions, jit_mode
 from ..games.solvers.base import Stage
 from .horizon import LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
 from .track import Track
@@ -411,7 +411,9 @@ class RacingGame:
                    for i, (name, car) in enumerate(self.cars.items()))
 
     def _potential_nlp(self) -> dict:
-        """The weighted-potential NLP of :meth:`cold_start`, built once (IPOPT via CasADi)."""
+        """The weighted-potential NLP of :meth:`cold_start`, built once (IPOPT via CasADi, its
+        functions compiled in the background like the MCP's: two cars, 43 ms per cold start in
+        CasADi's virtual machine, 10 ms compiled)."""
         if self._potential is not None:
             return self._potential
         c = self.gnep.compiled()
@@ -427,7 +429,8 @@ class RacingGame:
         # track) for 1-4 more MCP iterations, ~10-20% less CPU per cold solve
         deadline = Deadline()
         self._potential = {
-            "solver": ipopt_solver("racing_potential", nlp, deadline, tol=1e-4, mu_strategy="adaptive", max_iter=200),
+            "solver": ipopt_solver("racing_potential", nlp, deadline, compiled=True, tol=1e-4, mu_strategy="adaptive",
+                                   max_iter=200),
             "deadline": deadline,
             "lbx": np.concatenate([car.lb for car in self.cars.values()]),
             "ubx": np.concatenate([car.ub for car in self.cars.values()]),
@@ -457,7 +460,7 @@ class RacingGame:
         start = np.concatenate([primal.x[name] for name in self.players])
         lbx = np.where(own, nlp["lbx"][np.maximum(src, 0)], fixed)
         ubx = np.where(own, nlp["ubx"][np.maximum(src, 0)], fixed)
-        solver = nlp["solver"]()
+        solver = nlp["solver"]
         r = solver(x0=np.where(own, start[np.maximum(src, 0)], fixed), p=a[:, 0], lbx=lbx, ubx=ubx,
                    lbg=nlp["lbg"], ubg=nlp["ubg"])
         if not solver.stats()["success"]:
@@ -525,30 +528,9 @@ class RacingGame:
         nlp = {"x": ca.vertcat(*w), "p": weights, "f": objective, "g": ca.vertcat(*g)}
         opts = {"print_time": False, "structure_detection": "auto", "equality": equality.tolist(),
                 "fatrop": {"print_level": 0, "tol": 1e-4, "max_iter": 200}}
-        solver = ca.nlpsol("racing_stagewise", "fatrop", nlp, opts)
-        functions = [solver.oracle()] + [solver.get_function(f) for f in solver.get_function()]
-        mode, compiled = jit_mode(functions), {}
-        if mode == "now":
-            with suppress(RuntimeError, OSError):
-                compile_functions(functions, "racing_stagewise")
-                compiled["lib"] = library_path(functions, "racing_stagewise")
-        background = BackgroundCompile(functions, "racing_stagewise") if mode == "background" else None
-
-        def current():
-            """The compiled solver once its library exists, else the virtual machine's."""
-            if "solver" not in compiled:
-                if background is not None and background.poll() is not None:
-                    compiled["lib"] = background.lib
-                if "lib" in compiled:
-                    compiled["solver"] = ca.nlpsol("racing_stagewise", "fatrop", str(compiled["lib"]), opts)
-            return compiled.get("solver", solver)
-
-        def compiling() -> bool:
-            return background is not None and "lib" not in compiled and not background.failed \
-                and background.poll() is None
-
+        solver = CompiledNlpsol("racing_stagewise", "fatrop", nlp, opts)
         self._stagewise = {
-            "solver": current, "compiling": compiling, "compiled": lambda: "solver" in compiled,
+            "solver": solver,
             "x_source": np.asarray(w_src), "row_source": g_src,
             "lbx": np.concatenate([car.lb for car in self.cars.values()]),
             "ubx": np.concatenate([car.ub for car in self.cars.values()]),
@@ -564,16 +546,14 @@ class RacingGame:
             self._stagewise_nlp()
 
     def wait_compiled(self, timeout: float = 900.0, poll: float = 0.5) -> bool:
-        """Wait up to ``timeout`` s for the game's compiled code (the MCP and the stage-wise NLP
-        of :meth:`stagewise_start`); returns whether both run compiled."""
+        """Wait up to ``timeout`` s for the game's compiled code (the MCP, the weighted-potential
+        NLP of :meth:`cold_start` and its stage-wise form of :meth:`stagewise_start`); returns
+        whether all three run compiled."""
         deadline = time.monotonic() + timeout
         mcp = self.mcp.wait_compiled(timeout)
         self.prepare()
-        nlp = self._stagewise_nlp()
-        while nlp["compiling"]() and time.monotonic() < deadline:
-            time.sleep(poll)
-        nlp["solver"]()  # adopt the library if it is ready
-        return mcp and nlp["compiled"]()
+        return mcp and all([self._potential_nlp()["solver"].wait_compiled(deadline - time.monotonic(), poll),
+                            self._stagewise_nlp()["solver"].wait_compiled(deadline - time.monotonic(), poll)])
 
     def shift(self, previous: RacingSolution, states) -> Solution:
         """Warm start one step later: ``previous`` shifted by a step (primal and dual).
