@@ -4,11 +4,10 @@
 estimator's reading, crash penalty 10), ``--env v0`` on ``AlphaSelect-v0`` (the shipped
 policy's task); ``MetaAlphaAgent`` tells the two apart by the saved policy's observation size.
 Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv``; ``--n-envs 1``
-runs in the main process). The default is one per core of this 2-core machine. The envs step in
-lockstep and one decision costs 10 ms to over a second (the estimator's solves while the cars
-interact), so the cores idled 25-40% of the time; four envs cut the idle time to 10-20% but not
-the time a PPO update of 1,024 decisions took (146 s against 137 s on average, the v1 runs of
-``train/models/README.md``): more envs than cores only share them. The run logs SB3's progress
+runs in the main process). The envs step in lockstep and one decision costs 10 ms to over a
+second (a cold start, the estimator's solves while the cars interact), so with one env per core a
+core idles whenever its env finishes a step before the other's. The default, :data:`DEFAULT_ENVS`,
+is three per core of this 2-core machine (``train/models/README.md``, "Training throughput"). The run logs SB3's progress
 table to ``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar
 (decisions, with the races finished so far), saves checkpoints to ``OUT/checkpoints/`` and the
 final policy to ``OUT/alpha_ppo.zip``.
@@ -52,7 +51,11 @@ DECISION_STEPS = 5
 #: fixed strategy instead of first having to find it from alpha = 1.
 INITIAL_ALPHA = 0.05
 #: Envs (subprocesses) by default: one per core of a 2-core machine (module docstring: why).
-DEFAULT_ENVS = 2
+#: Envs (subprocesses) by default. Measured on 22 Dec 2026 (v1, linearized rows, continuation
+#: estimator, 3-minute runs): 2 / 4 / 6 / 8 envs finished 306-313 / 345 / 371 / 367 races; in
+#: 6 minutes 2 envs 614, 6 envs 739 (1.20x). (On 20 Dec, with slower solves, four envs had not
+#: made PPO updates faster.)
+DEFAULT_ENVS = 6
 
 
 def make_env(rank: int, seed: int, population: str, k: int, steps: int, crash_penalty: float, env: str = "v1",
