@@ -101,17 +101,34 @@ def test_infeasible_problem_fails_honestly_and_quickly(method):
 
 
 def test_a_failed_capped_warm_start_goes_on_to_the_fallbacks_not_to_an_uncapped_newton():
-    """``warm_newton_iter``: capped Newton, then the interior point; then (with fallbacks) the
-    first fallback stage at once, no uncapped Newton from the same start in between."""
+    """``warm_newton_iter``: capped Newton, then the interior point warm and cold; then (with
+    fallbacks) the first fallback stage at once, no uncapped Newton from the same start in between."""
     mcp = infeasible_mcp()
     alone = mcp.solve(z0=[1.0, 1.0, 1.0], warm_start=True, warm_newton_iter=3, fallbacks=False)
     assert not alone.converged
     assert [(s.method, s.iterations) for s in alone.stages][:1] == [("semismooth_newton", 3)]
-    assert [s.method for s in alone.stages[1:]] == ["interior_point"]
+    assert [s.method for s in alone.stages[1:]] == ["interior_point", "interior_point"]
     full = mcp.solve(z0=[1.0, 1.0, 1.0], warm_start=True, warm_newton_iter=3)
     method = {"newton": "semismooth_newton", "josephy": "josephy_newton"}
-    assert [s.method for s in full.stages] == ["semismooth_newton", "interior_point"] + [
+    assert [s.method for s in full.stages] == ["semismooth_newton", "interior_point", "interior_point"] + [
         method.get(kind, kind) for kind, _, _ in FALLBACK_STAGES]
+
+
+def test_after_a_failed_capped_newton_the_warm_interior_point_keeps_the_solution_near_the_start():
+    """``F(z) = (z - 1)(z - 3)`` on ``[0, 4]`` has the solutions 0 (at the bound), 1 and 3. From 1.4,
+    with Newton capped at one iteration, the warm interior point (``WARM_INTERIOR``) ends at 1, the
+    solution next to the start; the cold interior point from the same start follows its central
+    path to the bound."""
+    F = lambda z: (z - 1.0) * (z - 3.0)  # noqa: E731
+    J = lambda z: np.array([[2.0 * z[0] - 4.0]])  # noqa: E731
+    lb, ub, z0 = np.array([0.0]), np.array([4.0]), np.array([1.4])
+    warm = solve_mcp(F, J, lb, ub, z0, warm_start=True, warm_newton_iter=1, fallbacks=False, tol=1e-10)
+    assert warm.converged and warm.z == pytest.approx([1.0], abs=1e-9)
+    assert [(s.method, s.status) for s in warm.stages[:2]] == [("semismooth_newton", "stalled"),
+                                                                ("interior_point", "solved")]
+    cold = interior_point(F, J, lb, ub, z0, tol=1e-8)
+    assert cold.converged and cold.z == pytest.approx([0.0], abs=1e-7)
+    assert warm.stages[1].iterations < cold.iterations
 
 
 def test_infeasible_problem_is_diagnosed_by_the_interior_point():

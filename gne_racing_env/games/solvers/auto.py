@@ -19,7 +19,10 @@ stage by stage until one solves. First two stages:
   iterations and the interior point follows from the start: measured on the racing game
   with linearized collision rows, where it keeps the solution (1,180 of 1,184 replayed warm
   solves) and cuts p99 from 63 to 22 ms; on the exact rows it moves solutions to another
-  equilibrium, so it is off by default. No uncapped Newton stage follows: where both the
+  equilibrium, so it is off by default. The interior point runs warm first
+  (:data:`WARM_INTERIOR`: a small barrier from the start itself), then cold: on 1,182 replayed
+  warm solves of the linearized game the warm one cut p95 from 10.3 to 7.9 ms, and of the 5
+  solutions it moved 4 lie closer to the shifted start than the cold one's (docs/realtime.md). No uncapped Newton stage follows: where both the
   capped Newton and the interior point failed, Newton from the same start solved 1 of 1,184
   replayed solves and crawled for up to 800 ms (three cars) before the fallback stages.
 
@@ -144,8 +147,8 @@ def solve_mcp(
         if polish.converged or out_of_budget(polish):
             return polish
         begin = limits.elapsed()
-        return ran(interior_point(fun, jac, lb, ub, ip.z, warm_start=True, **common,
-                                  **{**opts, "eps0": max(tol, 1e-3 * polish_tol)}), begin)
+        return ran(interior_point(fun, jac, lb, ub, ip.z, **common,
+                                  **{**opts, "warm_start": True, "eps0": max(tol, 1e-3 * polish_tol)}), begin)
 
     if first not in ("interior_point", "newton"):
         raise ValueError(f"first must be 'interior_point' or 'newton', got {first!r}")
@@ -153,7 +156,7 @@ def solve_mcp(
     interior_first = ("interior_point", "start", {})
     if warm_start and warm_newton_iter is not None:
         stages = [("newton", "start", {"stage_iter": positive_int("warm_newton_iter", warm_newton_iter)}),
-                  interior_first]
+                  ("interior_point", "start", WARM_INTERIOR), interior_first]
     elif warm_start or first == "newton":
         stages = [newton_first, interior_first]
     else:
@@ -177,6 +180,11 @@ def solve_mcp(
     best.message = "; ".join(f"{r.method}: {r.status} ({r.message})" for r in tried)
     return finish(best)
 
+
+#: With ``warm_newton_iter``, the interior point's first try after the capped Newton stage: warm
+#: (barrier ``eps0``, the start moved only ``sqrt(eps0)`` inside its bounds, multipliers from ``F``)
+#: with a short patience; the cold interior point follows if it fails.
+WARM_INTERIOR = {"warm_start": True, "eps0": 1e-3, "patience": 10}
 
 #: What ``auto`` tries, in turn, after its first two stages failed: (method, start,
 #: options), ``start`` being the given start or the best point reached so far. Each rescues
