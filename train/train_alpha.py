@@ -7,10 +7,10 @@ Runs ``--n-envs`` copies of the env, each in its own subprocess (``SubprocVecEnv
 runs in the main process). The envs step in lockstep and one decision costs 10 ms to over a
 second (a cold start, the estimator's solves while the cars interact), so with one env per core a
 core idles whenever its env finishes a step before the other's. The default, :data:`DEFAULT_ENVS`,
-is three per core of this 2-core machine (``train/models/README.md``, "Training throughput"). The run logs SB3's progress
-table to ``OUT/progress.csv`` and every episode to ``OUT/monitor.csv``, shows a tqdm bar
-(decisions, with the races finished so far), saves checkpoints to ``OUT/checkpoints/`` and the
-final policy to ``OUT/alpha_ppo.zip``.
+is three per core of this 2-core machine (``train/models/README.md``, "Training throughput").
+The run logs SB3's progress table to ``OUT/progress.csv`` and every episode to
+``OUT/monitor.csv``, shows a tqdm bar (decisions, with the races finished so far), saves
+checkpoints to ``OUT/checkpoints/`` and the final policy to ``OUT/alpha_ppo.zip``.
 ``--minutes`` stops the run cleanly (and saves) after a wall-clock budget. ``--steps`` is
 rounded up to whole PPO updates (SB3 collects whole rollouts). ``--out`` defaults to a new
 ``train/runs/alpha-<time>`` and never overwrites a model (the shipped one is in ``train/models``).
@@ -50,7 +50,6 @@ DECISION_STEPS = 5
 #: 1 12.0%, 5 6.0%; train/models/README.md), so PPO learns *departures* from the best
 #: fixed strategy instead of first having to find it from alpha = 1.
 INITIAL_ALPHA = 0.05
-#: Envs (subprocesses) by default: one per core of a 2-core machine (module docstring: why).
 #: Envs (subprocesses) by default. Measured on 22 Dec 2026 (v1, linearized rows, continuation
 #: estimator, 3-minute runs): 2 / 4 / 6 / 8 envs finished 306-313 / 345 / 371 / 367 races; in
 #: 6 minutes 2 envs 614, 6 envs 739 (1.20x). (On 20 Dec, with slower solves, four envs had not

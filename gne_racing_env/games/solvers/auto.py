@@ -22,9 +22,10 @@ stage by stage until one solves. First two stages:
   equilibrium, so it is off by default. The interior point runs warm first
   (:data:`WARM_INTERIOR`: a small barrier from the start itself), then cold: on 1,182 replayed
   warm solves of the linearized game the warm one cut p95 from 10.3 to 7.9 ms, and of the 5
-  solutions it moved 4 lie closer to the shifted start than the cold one's (docs/realtime.md). No uncapped Newton stage follows: where both the
-  capped Newton and the interior point failed, Newton from the same start solved 1 of 1,184
-  replayed solves and crawled for up to 800 ms (three cars) before the fallback stages.
+  solutions it moved 4 lie closer to the shifted start than the cold one's (docs/realtime.md).
+  No uncapped Newton stage follows: where both the capped Newton and the interior point
+  failed, Newton from the same start solved 1 of 1,184 replayed solves and crawled for up
+  to 800 ms (three cars) before the fallback stages.
 
 Then :data:`FALLBACK_STAGES`: the interior point started with small multipliers, with a
 stronger regularization, semismooth Newton with a monotone line search, the interior point
