@@ -23,8 +23,10 @@ import casadi as ca
 import numpy as np
 
 from gne_racing_env.checks import positive_int
+from gne_racing_env.games import GNEP, Solution
 from gne_racing_env.games.ipopt import ipopt_solver
-from gne_racing_env.racing.game import GameConfig, RacingGame
+from gne_racing_env.racing.game import WARM_NEWTON_ITER, GameConfig, RacingGame
+from gne_racing_env.racing.horizon import LANE_ROWS, shift_blocks
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
@@ -37,9 +39,21 @@ class BestResponseMPC:
 
     ``min -s_N + beta/2 sum ||u_k||^2`` over the car's horizon variables, subject to its
     dynamics, lane rows and bounds and ``d_safe^2 - ||p_k - q^j_k||^2 <= 0`` for every other car ``j``
-    and ``k = 1..N``, where ``q^j_k`` are given positions (m). IPOPT through CasADi, built once
-    and compiled to C in the background (:class:`~gne_racing_env.games.jit.CompiledNlpsol`: two
-    cars, 11 ms per solve in CasADi's virtual machine, 7 ms compiled).
+    and ``k = 1..N``, where ``q^j_k`` are given positions (m).
+
+    Two solvers of the one problem:
+
+    - warm (a :class:`~gne_racing_env.games.Solution` as the guess, e.g. :meth:`shift` of the
+      previous one): its KKT conditions, a one-player :class:`~gne_racing_env.games.GNEP`, solved
+      by the MCP portfolio of the racing game's warm solves (Newton capped at
+      :data:`~gne_racing_env.racing.game.WARM_NEWTON_ITER` iterations, then the interior point)
+      from the guess's primal and dual values, to the natural residual :data:`WARM_TOL`;
+    - cold (no guess or a primal one), or when the warm solve fails: IPOPT through CasADi from the
+      guess (default the lane-keeping rollout), compiled to C in the background
+      (:class:`~gne_racing_env.games.jit.CompiledNlpsol`).
+
+    Measured on 300 blind-MPC steps of five paper_mc races (docs/realtime.md, "Seventeenth round"):
+    IPOPT from the shifted plan needed a median 14 iterations (6.8 ms, p95 35 ms).
     """
 
     def __init__(self, game: RacingGame, car: str):
@@ -47,26 +61,68 @@ class BestResponseMPC:
         self.game, self.car, self.model = game, car, model
         self.n_others = game.n_cars - 1
         N = model.horizon
-        z, x0 = ca.SX.sym("z", model.size), ca.SX.sym("x0", 6)
-        others = ca.SX.sym("others", 2 * N * self.n_others)
+        self.gnep = GNEP()
+        z = self.gnep.add_player(car, model.size)
+        x0 = self.gnep.add_parameter("x0", 6)
+        others = self.gnep.add_parameter("others", 2 * N * self.n_others)
         own = model.positions(z)
         collision = [game.d_safe ** 2 - ca.sumsqr(own[k] - others[2 * (j * N + k):2 * (j * N + k) + 2])
                      for j in range(self.n_others) for k in range(N)]
         dyn, lane = model.dynamics(z, x0), model.lane_rows(z)
-        nlp = {"x": z, "p": ca.vertcat(x0, others), "f": -model.progress(z) + game.beta / 2 * model.effort(z),
-               "g": ca.vertcat(dyn, lane, *collision)}
+        cost = -model.progress(z) + game.beta / 2 * model.effort(z)
+        self.gnep.set_cost(car, cost)
+        self.gnep.add_equality(car, dyn)
+        self.gnep.add_constraint(car, ca.vertcat(lane, *collision))
+        self.gnep.add_bounds(car, model.lb, model.ub)
+        self.gnep.compiled()  # the MCP built now, not inside a race step
+        nlp = {"x": z, "p": ca.vertcat(x0, others), "f": cost, "g": ca.vertcat(dyn, lane, *collision)}
         self.solver = ipopt_solver(f"best_response_{car}", nlp, compiled=True, tol=1e-8, max_iter=200)
+        self.n_dynamics, self.n_lane = dyn.numel(), lane.numel()
         self.lbg = np.concatenate([np.zeros(dyn.numel()), np.full(lane.numel() + len(collision), -np.inf)])
         self.ubg = np.zeros(dyn.numel() + lane.numel() + len(collision))
 
-    def solve(self, x0: np.ndarray, others: Sequence[np.ndarray], guess: np.ndarray | None = None):
-        """``(success, z, seconds)`` for the 6-state ``x0`` and the others' positions ``(N, 2)`` each (k = 1..N)."""
+    def solve(self, x0: np.ndarray, others: Sequence[np.ndarray],
+              guess: np.ndarray | Solution | None = None) -> tuple[bool, Solution, float]:
+        """``(success, solution, seconds)`` for the 6-state ``x0`` and the others' positions ``(N, 2)``
+        each (k = 1..N); ``solution.x[car]`` is the plan ``z``. ``guess``: a :class:`Solution` (a warm
+        solve first), a primal ``z`` or ``None`` (IPOPT only, from ``z`` or the lane-keeping rollout)."""
         start = time.perf_counter()
+        x0 = np.asarray(x0, dtype=float)
+        p = np.concatenate([x0] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
+        if isinstance(guess, Solution):
+            sol = self.gnep.solve(params={"x0": x0, "others": p[6:]}, initial_guess=guess, tol=WARM_TOL,
+                                  warm_newton_iter=WARM_NEWTON_ITER, fallbacks=False)
+            if sol.converged:
+                return True, sol, time.perf_counter() - start
+            guess = guess.x[self.car]
         z0 = self.model.lane_keeping_rollout(x0) if guess is None else guess
-        p = np.concatenate([np.asarray(x0, dtype=float)] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
         r = self.solver(x0=z0, p=p, lbx=self.model.lb, ubx=self.model.ub, lbg=self.lbg, ubg=self.ubg)
         ok = bool(self.solver.stats()["success"])
-        return ok, np.asarray(r["x"]).reshape(-1), time.perf_counter() - start
+        return ok, self._kkt_point(np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1)), \
+            time.perf_counter() - start
+
+    def shift(self, sol: Solution) -> Solution:
+        """Warm start one step later: the plan shifted (:meth:`CarHorizon.shift`) and every per-step
+        block of multipliers shifted, its last step repeated."""
+        lam, N = sol.inequality_multipliers[self.car], self.model.horizon
+        lam = np.concatenate([shift_blocks(lam[:self.n_lane], LANE_ROWS)]
+                             + [shift_blocks(lam[self.n_lane + j * N:self.n_lane + (j + 1) * N], 1)
+                                for j in range(self.n_others)])
+        return self._guess(self.model.shift(sol.x[self.car]),
+                           shift_blocks(sol.equality_multipliers[self.car], self.n_dynamics // N), lam)
+
+    def _kkt_point(self, z: np.ndarray, lam_g: np.ndarray) -> Solution:
+        """IPOPT's primal and constraint multipliers as a guess of the warm solve."""
+        return self._guess(z, lam_g[:self.n_dynamics], np.maximum(lam_g[self.n_dynamics:], 0.0))
+
+    def _guess(self, z: np.ndarray, mu: np.ndarray, lam: np.ndarray) -> Solution:
+        return Solution(x={self.car: z}, sigma=np.zeros(0), multipliers={}, equality_multipliers={self.car: mu},
+                        inequality_multipliers={self.car: lam}, factors={}, params={}, converged=False,
+                        status="guess", residual=np.inf, iterations=0, solve_time=0.0, method="guess")
+
+
+#: Natural-residual tolerance (inf-norm) of :class:`BestResponseMPC`'s warm solves.
+WARM_TOL = 1e-8
 
 
 def constant_speed_positions(game: RacingGame, car: str, x: np.ndarray) -> np.ndarray:
@@ -81,7 +137,7 @@ class _BestResponseAgent(MPCAgent):
 
     def __init__(self, agent_id: str, game: RacingGame):
         super().__init__(agent_id, game)
-        self._previous: dict[str, np.ndarray] = {}
+        self._previous: dict[str, Solution] = {}
 
     def _forget(self) -> None:
         self._previous = {}
@@ -89,9 +145,10 @@ class _BestResponseAgent(MPCAgent):
     def _positions(self, car: str, z: np.ndarray, x0: np.ndarray) -> np.ndarray:
         return self.game.cars[car].trajectory(z, x0)[0][:, 4:6]
 
-    def _guess(self, car: str) -> np.ndarray | None:
-        z = self._previous.get(car)
-        return None if z is None else self.game.cars[car].shift(z)
+    def _guess(self, planner: BestResponseMPC) -> Solution | None:
+        """``planner``'s previous solution shifted a step (``None`` before the first)."""
+        previous = self._previous.get(planner.car)
+        return None if previous is None else planner.shift(previous)
 
 
 class BlindMPCAgent(_BestResponseAgent):
@@ -106,10 +163,11 @@ class BlindMPCAgent(_BestResponseAgent):
     def _plan(self, x) -> Plan:
         others = [c for c in self.game.players if c != self.agent_id]
         predicted = {c: constant_speed_positions(self.game, c, x[c]) for c in others}
-        ok, z, seconds = self.planner.solve(x[self.agent_id], [predicted[c] for c in others],
-                                            self._guess(self.agent_id))
+        ok, sol, seconds = self.planner.solve(x[self.agent_id], [predicted[c] for c in others],
+                                              self._guess(self.planner))
         if ok:
-            self._previous[self.agent_id] = z
+            self._previous[self.agent_id] = sol
+        z = sol.x[self.agent_id]
         positions = {c: np.vstack([x[c][4:6], predicted[c]]) for c in others}
         positions[self.agent_id] = self._positions(self.agent_id, z, x[self.agent_id])
         status = "solved" if ok else "nlp_failed"
@@ -138,29 +196,29 @@ class IBRAgent(_BestResponseAgent):
         cars = self.game.players
         order = [c for c in cars if c != self.agent_id] + [self.agent_id]  # the agent responds last
         plans = {c: constant_speed_positions(self.game, c, x[c]) for c in cars}
-        z = {c: self._guess(c) for c in cars}
+        guess = {c: self._guess(self.planners[c]) for c in cars}
         ok = {c: False for c in cars}
         seconds, rounds, moved = 0.0, 0, np.inf
         while rounds < self.max_iterations and moved > self.tol:
             rounds, moved = rounds + 1, 0.0
             for c in order:
-                good, zc, t = self.planners[c].solve(x[c], [plans[o] for o in cars if o != c], z[c])
+                good, sol, t = self.planners[c].solve(x[c], [plans[o] for o in cars if o != c], guess[c])
                 seconds += t
                 ok[c] = good
                 if good:
-                    new = self._positions(c, zc, x[c])[1:]
+                    new = self._positions(c, sol.x[c], x[c])[1:]
                     moved = max(moved, float(np.max(np.abs(new - plans[c]))))
-                    plans[c], z[c] = new, zc
+                    plans[c], guess[c] = new, sol
                 else:
                     moved = np.inf
         self.rounds.append(rounds)
         self.converged += int(moved <= self.tol)
         me = self.agent_id
         if ok[me]:
-            self._previous = {c: z[c] for c in cars if z[c] is not None}
+            self._previous = {c: guess[c] for c in cars if guess[c] is not None}
         positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
-        if z[me] is not None:
-            inputs = self.game.cars[me].inputs(z[me])
+        if guess[me] is not None:
+            inputs = self.game.cars[me].inputs(guess[me].x[me])
         else:
             inputs = np.zeros((self.game.horizon, 2))
         return Plan(ok[me], "solved" if ok[me] else "nlp_failed", inputs, positions, seconds)

@@ -4,7 +4,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agents import BlindMPCAgent, GNEMPCAgent, IBRAgent, NormalizedAgent
+from agents import BestResponseMPC, BlindMPCAgent, GNEMPCAgent, IBRAgent, NormalizedAgent
+from agents.baselines import WARM_TOL, constant_speed_positions
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
@@ -156,6 +157,29 @@ def test_blind_mpc_avoids_the_constant_speed_prediction(games):
     assert np.min(np.hypot(*(own[1:] - opp[1:]).T)) >= 0.4 - 1e-6
 
 
+def test_the_best_response_warm_solve_is_ipopts_solution_one_step_later(games):
+    """The warm MCP solve (KKT conditions from the shifted primal and duals) lands on the local
+    solution IPOPT finds from the same shifted plan, in a fraction of the iterations."""
+    game = games["straight"]
+    track = game.track
+    planner = BestResponseMPC(game, "car_1")
+    x = frenet_state(track, 2.0, 0.3, -0.1)
+    ego = lambda s: constant_speed_positions(game, "car_0", frenet_state(track, 1.0, s, 0.15))
+    ok, first, _ = planner.solve(x, [ego(1.0)])
+    assert ok and first.method == "guess"  # IPOPT: no warm start yet
+    x_next = game.cars["car_1"].frenet_states(first.x["car_1"], x)[1]
+    x_next = frenet_state(track, x_next[0], x_next[2], x_next[3], x_next[1])
+    ok, warm, _ = planner.solve(x_next, [ego(1.1)], planner.shift(first))
+    assert ok and warm.method.startswith("auto") and warm.residual <= WARM_TOL
+    ok, cold, _ = planner.solve(x_next, [ego(1.1)], planner.shift(first).x["car_1"])
+    assert ok and cold.method == "guess"
+    np.testing.assert_allclose(warm.x["car_1"], cold.x["car_1"], atol=1e-5)
+    shifted = planner.shift(first)
+    assert shifted.equality_multipliers["car_1"].size == planner.n_dynamics
+    np.testing.assert_array_equal(shifted.equality_multipliers["car_1"][:-4],
+                                  first.equality_multipliers["car_1"][4:])
+
+
 def test_ibr_converges_to_mutual_best_responses_on_the_straight(games):
     game = games["straight"]
     track = game.track
@@ -168,7 +192,8 @@ def test_ibr_converges_to_mutual_best_responses_on_the_straight(games):
     # a converged IBR point is a GNE: no car improves against the other's final plan
     for car in game.players:
         other = [c for c in game.players if c != car][0]
-        ok, z, _ = agent.planners[car].solve(states[car], [plans[other][1:]])
+        ok, sol, _ = agent.planners[car].solve(states[car], [plans[other][1:]])
+        z = sol.x[car]
         best = -z[-2] + 0.05 * np.sum(z.reshape(-1, 6)[:, :2] ** 2)
         mine = agent.planners[car].solver(x0=z, p=np.concatenate([states[car], plans[other][1:].ravel()]),
                                           lbx=game.cars[car].lb, ubx=game.cars[car].ub,

@@ -54,7 +54,7 @@ from ..games.gnep import COLD_DUAL
 from ..games.ipopt import Deadline, ipopt_solver
 from ..games.jit import CompiledNlpsol, compile_functions, jit_mode
 from ..games.solvers.base import Stage
-from .horizon import LANE_ROWS, S, STAGE_SIZE, V, CarHorizon
+from .horizon import LANE_ROWS, S, STAGE_SIZE, V, CarHorizon, shift_blocks
 from .track import Track
 from .vehicle import DT, VehicleParams
 
@@ -571,9 +571,9 @@ class RacingGame:
                 L = self.track.length
                 z[S::STAGE_SIZE] += L * np.round((x0[name][2] - sol.x[name][S]) / L)
             x[name] = z
-            mu[name] = _shift_blocks(sol.equality_multipliers[name], _ROWS_PER_STEP)
-            lam[name] = _shift_blocks(sol.inequality_multipliers[name], LANE_ROWS)
-        sigma = np.concatenate([_shift_blocks(sol.sigma[p * N:(p + 1) * N], 1) for p in range(len(self.pairs))])
+            mu[name] = shift_blocks(sol.equality_multipliers[name], _ROWS_PER_STEP)
+            lam[name] = shift_blocks(sol.inequality_multipliers[name], LANE_ROWS)
+        sigma = np.concatenate([shift_blocks(sol.sigma[p * N:(p + 1) * N], 1) for p in range(len(self.pairs))])
         return self._guess(x, mu, lam, sigma)
 
     def _guess(self, x, mu, lam, sigma) -> Solution:
@@ -694,9 +694,3 @@ def _params_per_car(vehicle_params, n: int) -> list[VehicleParams]:
 def _normal_name(pair: tuple[str, str]) -> str:
     """The GNEP parameter of a pair's linearized collision normals."""
     return f"normal_{pair[0]}_{pair[1]}"
-
-
-def _shift_blocks(values: np.ndarray, block: int) -> np.ndarray:
-    """Drop the first ``block`` entries and repeat the last ``block`` at the end."""
-    values = np.asarray(values, dtype=float)
-    return np.concatenate([values[block:], values[-block:]])

@@ -201,3 +201,9 @@ class CarHorizon:
         frenet = self.frenet_states(z, x0)
         X, Y, _ = self.track.frenet_to_global(frenet[:, 2], frenet[:, 3])
         return np.column_stack([frenet, X, Y]), self.inputs(z)
+
+
+def shift_blocks(values: np.ndarray, block: int) -> np.ndarray:
+    """Per-step values (``block`` entries per step) one step later: the first step's dropped, the last repeated."""
+    values = np.asarray(values, dtype=float)
+    return np.concatenate([values[block:], values[-block:]])
