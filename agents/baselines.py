@@ -12,7 +12,7 @@
 
 A best response is :class:`BestResponseMPC`: the player's problem of the racing game with
 the other cars' predicted positions as parameters (its cost without the constant rival
-term), solved by IPOPT, warm-started from the agent's shifted previous plan.
+term), solved warm as an MCP from the agent's shifted previous solution, IPOPT otherwise.
 """
 from __future__ import annotations
 
@@ -53,12 +53,16 @@ class BestResponseMPC:
       (:class:`~gne_racing_env.games.jit.CompiledNlpsol`).
 
     Measured on 300 blind-MPC steps of five paper_mc races (docs/realtime.md, "Seventeenth round"):
-    IPOPT from the shifted plan needed a median 14 iterations (6.8 ms, p95 35 ms).
+    IPOPT from the shifted plan took a median 6.8 ms (14 iterations), the warm solve 1.0 ms, and the
+    blind agent's median step fell from 9-10 ms to 1.3-1.9 ms (IBR's from 60-68 ms to 11 ms).
     """
 
-    def __init__(self, game: RacingGame, car: str):
+    def __init__(self, game: RacingGame, car: str, warm: bool = True):
         model = game.cars[car]
         self.game, self.car, self.model = game, car, model
+        #: Solve warm starts as an MCP first (``False``: IPOPT only, the baseline of
+        #: ``benchmarks/baseline_agents_bench.py``).
+        self.warm = bool(warm)
         self.n_others = game.n_cars - 1
         N = model.horizon
         self.gnep = GNEP()
@@ -89,11 +93,12 @@ class BestResponseMPC:
         start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
         p = np.concatenate([x0] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
-        if isinstance(guess, Solution):
+        if isinstance(guess, Solution) and self.warm:
             sol = self.gnep.solve(params={"x0": x0, "others": p[6:]}, initial_guess=guess, tol=WARM_TOL,
                                   warm_newton_iter=WARM_NEWTON_ITER, fallbacks=False)
             if sol.converged:
                 return True, sol, time.perf_counter() - start
+        if isinstance(guess, Solution):
             guess = guess.x[self.car]
         z0 = self.model.lane_keeping_rollout(x0) if guess is None else guess
         r = self.solver(x0=z0, p=p, lbx=self.model.lb, ubx=self.model.ub, lbg=self.lbg, ubg=self.ubg)
@@ -145,10 +150,20 @@ class _BestResponseAgent(MPCAgent):
     def _positions(self, car: str, z: np.ndarray, x0: np.ndarray) -> np.ndarray:
         return self.game.cars[car].trajectory(z, x0)[0][:, 4:6]
 
-    def _guess(self, planner: BestResponseMPC) -> Solution | None:
-        """``planner``'s previous solution shifted a step (``None`` before the first)."""
+    def _guess(self, planner: BestResponseMPC) -> Solution | np.ndarray | None:
+        """``planner``'s previous solution shifted a step (``None`` before the first); after a failed
+        step only its plan (:meth:`_failed`)."""
         previous = self._previous.get(planner.car)
-        return None if previous is None else planner.shift(previous)
+        if isinstance(previous, Solution):
+            return planner.shift(previous)
+        return None if previous is None else planner.model.shift(previous)
+
+    def _failed(self) -> None:
+        """After a failed plan the next step starts IPOPT from the last good plans, without the warm
+        solve: measured on five blind-MPC races, failures come in runs (the car cannot keep clear of
+        the constant-speed prediction), and a warm solve from a plan some steps old failed too, adding
+        ~13 ms to IPOPT's failure."""
+        self._previous = {car: p.x[car] if isinstance(p, Solution) else p for car, p in self._previous.items()}
 
 
 class BlindMPCAgent(_BestResponseAgent):
@@ -167,6 +182,8 @@ class BlindMPCAgent(_BestResponseAgent):
                                               self._guess(self.planner))
         if ok:
             self._previous[self.agent_id] = sol
+        else:
+            self._failed()
         z = sol.x[self.agent_id]
         positions = {c: np.vstack([x[c][4:6], predicted[c]]) for c in others}
         positions[self.agent_id] = self._positions(self.agent_id, z, x[self.agent_id])
@@ -209,18 +226,19 @@ class IBRAgent(_BestResponseAgent):
                     new = self._positions(c, sol.x[c], x[c])[1:]
                     moved = max(moved, float(np.max(np.abs(new - plans[c]))))
                     plans[c], guess[c] = new, sol
-                else:
+                else:  # its next round starts IPOPT from the plan (see _failed)
                     moved = np.inf
+                    if isinstance(guess[c], Solution):
+                        guess[c] = guess[c].x[c]
         self.rounds.append(rounds)
         self.converged += int(moved <= self.tol)
         me = self.agent_id
         if ok[me]:
             self._previous = {c: guess[c] for c in cars if guess[c] is not None}
-        positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
-        if guess[me] is not None:
-            inputs = self.game.cars[me].inputs(guess[me].x[me])
         else:
-            inputs = np.zeros((self.game.horizon, 2))
+            self._failed()
+        positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
+        inputs = self.game.cars[me].inputs(guess[me].x[me]) if ok[me] else np.zeros((self.game.horizon, 2))
         return Plan(ok[me], "solved" if ok[me] else "nlp_failed", inputs, positions, seconds)
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from agents import BestResponseMPC, BlindMPCAgent, GNEMPCAgent, IBRAgent, NormalizedAgent
 from agents.baselines import WARM_TOL, constant_speed_positions
+from gne_racing_env.games import Solution
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
@@ -178,6 +179,22 @@ def test_the_best_response_warm_solve_is_ipopts_solution_one_step_later(games):
     assert shifted.equality_multipliers["car_1"].size == planner.n_dynamics
     np.testing.assert_array_equal(shifted.equality_multipliers["car_1"][:-4],
                                   first.equality_multipliers["car_1"][4:])
+
+
+def test_after_a_failed_plan_the_blind_mpc_restarts_ipopt_from_its_last_good_plan(games):
+    game = games["straight"]
+    track = game.track
+    agent = BlindMPCAgent("car_1", game=game)
+    free = {"car_0": frenet_state(track, 1.0, 3.0, 0.15), "car_1": frenet_state(track, 2.0, 0.3, -0.1)}
+    agent.act(free)
+    assert agent.stats.last_status == "solved" and isinstance(agent._previous["car_1"], Solution)
+    # a stopped car 0.385 m ahead in the same lane (bodies apart): no plan keeps d_safe at the next step
+    blocked = {"car_0": frenet_state(track, 0.0, 0.785, -0.1), "car_1": frenet_state(track, 2.0, 0.4, -0.1)}
+    agent.act(blocked)
+    assert agent.stats.last_status == "fallback_shifted" and agent.stats.failures == 1
+    previous = agent._previous["car_1"]
+    assert isinstance(previous, np.ndarray)  # the plan only: the next guess is primal, IPOPT first
+    assert isinstance(agent._guess(agent.planner), np.ndarray)
 
 
 def test_ibr_converges_to_mutual_best_responses_on_the_straight(games):
