@@ -82,6 +82,8 @@ from .gne_mpc import GNEMPCAgent
 
 #: The prior's alpha range (log-uniform): the project's alpha range.
 ALPHA_RANGE = (0.02, 50.0)
+#: Grid points over :data:`ALPHA_RANGE` by default (log spacing 0.98: 0.02, 0.053, 0.14, ..., 50).
+GRID_SIZE = 9
 #: Collision multipliers at or below this count as inactive (the gate; solver noise is ~1e-16).
 SIGMA_INACTIVE = 1e-8
 #: A step that moved the alpha posterior by more than this (KL, nats) was informative.
@@ -158,7 +160,7 @@ class AlphaEstimator:
 
     def __init__(self, ego: str = "car_0", opponent: str = "car_1", track: Track | str = "L",
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
-                 game: RacingGame | None = None, config: GameConfig = CLOSED_LOOP_GAME, grid_size: int = 9,
+                 game: RacingGame | None = None, config: GameConfig = CLOSED_LOOP_GAME, grid_size: int = GRID_SIZE,
                  alpha_range: tuple[float, float] = ALPHA_RANGE, switch_rate: float = 0.02,
                  input_noise: tuple[float, float] = (0.05, 0.003),
                  observation_noise: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),

@@ -33,6 +33,12 @@ Per estimator and opponent kind:
 Targets: err@1 s <= 0.4; 90% coverage in [80%, 97%]; a switch detected within 1 s
 of interaction; update mean <= 3 ms.
 
+``--off-grid``: each start's fixed opponents play ``alpha * exp(U[-h, h])`` instead of ``alpha``,
+``h`` half the log spacing of the estimator's default grid (0.49), drawn per start and kind before any
+race. The bench's alphas 0.05 and 1 sit on (and 20 near) grid points of that grid, where an estimate in
+the right cell is right to the cell's centre; off the grid the truth lies anywhere in its cell, as an
+unknown opponent's would.
+
     python benchmarks/alpha_id_bench.py [--races 100] [--seed 0] [--workers 2] [--json out.json]
         [--collision linearized]
 
@@ -54,7 +60,7 @@ import numpy as np
 
 from agents import EGO, OPPONENT, GNEMPCAgent, agent_game
 from agents.base import closed_loop_config
-from agents.alpha_estimator import AlphaEstimator
+from agents.alpha_estimator import ALPHA_RANGE, GRID_SIZE, AlphaEstimator
 from agents.opponents import Opponent, OpponentSpec, sample_opponent
 from gne_racing_env import parallel_env
 from gne_racing_env.commands.options import check_output_file
@@ -216,12 +222,22 @@ class BenchWorker:
         return out
 
 
-def _kinds() -> dict:
-    """The opponent kinds; ``None``: a switching opponent drawn per start."""
-    kinds = {f"alpha = {a:g}": OpponentSpec("normalized", a, a) for a in ALPHAS}
+def _kinds(off_grid: bool = False) -> dict:
+    """The opponent kinds; ``None``: a switching opponent drawn per start. ``off_grid``: the fixed
+    kinds named ``alpha ~ a`` (their alphas are jittered per start)."""
+    kinds = {f"alpha {'~' if off_grid else '='} {a:g}": OpponentSpec("normalized", a, a) for a in ALPHAS}
     kinds["switching"] = None
     kinds["blind"] = OpponentSpec("blind")
     return kinds
+
+
+def _off_grid(spec: OpponentSpec, rng: np.random.Generator) -> OpponentSpec:
+    """A fixed-alpha ``spec`` with its alpha moved by ``exp(U[-h, h])`` (``--off-grid``); others as given."""
+    if spec.kind == "blind":
+        return spec
+    half = np.log(ALPHA_RANGE[1] / ALPHA_RANGE[0]) / (GRID_SIZE - 1) / 2
+    alpha = float(spec.alpha * np.exp(rng.uniform(-half, half)))
+    return OpponentSpec(spec.kind, alpha, alpha)
 
 
 def _write(path: str, records: list[dict], seed: int, complete: bool, settings: dict) -> dict:
@@ -248,6 +264,8 @@ def main(argv=None):
                         help="every estimator's forgetting per step (default: AlphaEstimator's, 0.02)")
     parser.add_argument("--collision", choices=COLLISION_MODELS, default="exact",
                         help="the game's collision rows (ego, GNE opponents and estimators)")
+    parser.add_argument("--off-grid", action="store_true",
+                        help="the fixed opponents' alphas jittered within the estimator's grid cells (docstring)")
     parser.add_argument("--json", help="write the results (and the settings) to this JSON file; "
                                        "rewritten after every finished start")
     args = parser.parse_args(argv)
@@ -266,11 +284,14 @@ def main(argv=None):
 
     if args.switch_rate is not None and not 0.0 <= args.switch_rate < 1.0:
         parser.error(f"--switch-rate must be in [0, 1), got {args.switch_rate}")
-    settings = {"estimators": names, "switch_rate": args.switch_rate, "collision": args.collision}
-    kinds = _kinds()
+    settings = {"estimators": names, "switch_rate": args.switch_rate, "collision": args.collision,
+                "off_grid": args.off_grid}
+    kinds = _kinds(args.off_grid)
     switch_rng = np.random.default_rng(args.seed)  # drawn before any race: the same for any --workers
+    jitter_rng = np.random.default_rng([args.seed, 1])  # (apart: the same switches with or without --off-grid)
     jobs = [(args.seed + i, {kind: sample_opponent(switch_rng, ("switching",), race_steps=STEPS) if spec is None
-                             else spec for kind, spec in kinds.items()}) for i in range(args.races)]
+                             else _off_grid(spec, jitter_rng) if args.off_grid else spec
+                             for kind, spec in kinds.items()}) for i in range(args.races)]
     records, started = [], time.perf_counter()
     signal.signal(signal.SIGTERM, _interrupt)  # a background run (SIGINT ignored) stops on SIGTERM
     try:  # Ctrl-C (SIGINT) stops after the finished starts and scores them

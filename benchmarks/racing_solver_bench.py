@@ -22,7 +22,11 @@ resampled too and counted (a GNE-MPC agent reports them as ``"contact"``). For e
   virtual machine (``jit=False``) -- the speed-up of compiling the game to C, measured on
   the same instances (the benchmark waits for the compile first, ~1 min once per machine);
 - ``MCP alone (lane-keeping start)``: the baseline, our MCP solver (``method="auto"``)
-  from the constant-speed lane-keeping rollouts, no NLP.
+  from the constant-speed lane-keeping rollouts, no NLP;
+- ``cold, linearized rows`` and ``warm, linearized rows``: the same two solves of the game with
+  linearized collision rows (``GameConfig(collision="linearized")``, the half-plane rows of the
+  closed-loop agents' fast option), whose warm solve caps its first Newton stage and runs the warm
+  interior point next; the warm solve starts from that game's own cold solution.
 
 Solved = MCP natural residual <= ``--tol``; certified = ``RacingGame.verify`` (best
 responses by IPOPT, local) finds no gap. Prints a markdown table (times in ms): the solve
@@ -41,7 +45,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from gne_racing_env.racing.game import RacingGame
+from gne_racing_env.racing.game import GameConfig, RacingGame
 from gne_racing_env.racing.scenarios import sample_reliability_start
 from gne_racing_env.racing.track import make_track
 
@@ -91,12 +95,14 @@ def main(argv=None) -> int:
     compile_wait = time.perf_counter()
     compiled = game.wait_compiled()
     compile_wait = time.perf_counter() - compile_wait
+    linearized = RacingGame(track, config=GameConfig(collision="linearized"))
+    linearized.wait_compiled()
     vm_game = RacingGame(track, jit=False)
     rng = np.random.default_rng(args.seed)
     factors = game.alpha_factors("car_1", args.alpha)
     opts = dict(factors=factors, tol=args.tol, time_limit=args.time_limit)
     rows = {"cold": [], "warm": [], "warm, cold retry": [], "warm, real-time": [], "warm, CasADi VM": [],
-            "MCP alone (lane-keeping start)": []}
+            "MCP alone (lane-keeping start)": [], "cold, linearized rows": [], "warm, linearized rows": []}
     failures = []
     overlapping = other_equilibrium = 0
     for i in tqdm(range(n), desc="racing solver bench"):
@@ -133,6 +139,20 @@ def main(argv=None) -> int:
             other_equilibrium += 1
         vm, wall, cpu = _timed(lambda: vm_game.solve(nxt, initial_guess=vm_game.shift(cold, nxt), **opts))
         rows["warm, CasADi VM"].append(_record(vm, wall, cpu))
+        lin_cold, wall, cpu = _timed(linearized.solve, start, **opts)
+        rows["cold, linearized rows"].append(_record(lin_cold, wall, cpu, (linearized.verify(lin_cold).is_equilibrium
+                                                                          if lin_cold.converged else False)
+                                                    if certify else None))
+        if not lin_cold.converged:
+            failures.append((i, "cold, lin.", lin_cold.status, lin_cold.residual))
+            continue
+        nxt = {c: game.cars[c].vehicle.step(start[c], lin_cold.inputs[c][0]) for c in game.players}
+        lin, wall, cpu = _timed(lambda: linearized.solve(nxt, initial_guess=linearized.shift(lin_cold, nxt), **opts))
+        rows["warm, linearized rows"].append(_record(lin, wall, cpu, (linearized.verify(lin).is_equilibrium
+                                                                     if lin.converged else False)
+                                                    if certify else None))
+        if not lin.converged:
+            failures.append((i, "warm, lin.", lin.status, lin.residual))
 
     base = np.median([r[1] for r in rows["MCP alone (lane-keeping start)"]]) * 1e3
     print(f"\nRacing game on track L: two cars, N = {game.horizon}, {game.mcp.n} MCP variables, "
