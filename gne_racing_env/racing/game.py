@@ -592,9 +592,9 @@ class RacingGame:
         normalized). ``initial_guess``: a :class:`Solution` from
         :meth:`cold_start` (default) or :meth:`shift`, or a previous ``RacingSolution``'s
         ``solution`` (continuation in the factors); linearized collision rows are linearized
-        at its positions, and their ``auto`` solve caps its first Newton stage at
-        :data:`WARM_NEWTON_ITER` iterations (it keeps the solution branch there, unlike on the
-        exact rows). ``tol``: MCP natural residual (inf-norm); ``fallbacks=False``: ``auto``
+        at its positions. A warm ``auto`` solve caps its first Newton stage at
+        :data:`WARM_NEWTON_ITER` iterations, then runs the interior point warm from the same start
+        (:func:`~gne_racing_env.games.solvers.solve_mcp`). ``tol``: MCP natural residual (inf-norm); ``fallbacks=False``: ``auto``
         without its fallback stages (for a caller with a better second attempt, e.g. a cold start).
         ``time_limit``: wall seconds for the whole solve, a cold start's IPOPT included (stopped at
         the limit). A failed solve comes back with ``converged=False`` and a ``status``; a cold
@@ -614,10 +614,9 @@ class RacingGame:
         if initial_guess is None and guess.status in ("infeasible", "time_limit"):
             ran = (Stage("potential_nlp", guess.status, 0, np.inf, start_time),)
             return self.result(self.gnep.unsolved(guess, guess.status, factors, params, ran, start_time), start_time)
-        linearized = self.config.collision == "linearized"
         sol = self.gnep.solve(factors=factors, params=params, initial_guess=guess, method=method, tol=tol,
-                              max_iter=max_iter, time_limit=time_limit,
-                              warm_newton_iter=WARM_NEWTON_ITER if linearized else None, fallbacks=fallbacks)
+                              max_iter=max_iter, time_limit=time_limit, warm_newton_iter=WARM_NEWTON_ITER,
+                              fallbacks=fallbacks)
         return self.result(sol, start_time)
 
     def warm_solve(self, states, shifted: Solution, *, factors=None, tol: float = 1e-6,

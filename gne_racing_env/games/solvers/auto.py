@@ -15,14 +15,15 @@ stage by stage until one solves. First two stages:
   several: Harker's corner (10, 5) from a cold start at ``alpha = 10`` becomes (5, 9), and
   19 of 300 lane-change starts end on another equilibrium than the interior point's;
 - warm start: semismooth Newton first (a few steps from a nearby solution), then the
-  interior point. With ``warm_newton_iter`` the first Newton stage stops after that many
-  iterations and the interior point follows from the start: measured on the racing game
-  with linearized collision rows, where it keeps the solution (1,180 of 1,184 replayed warm
-  solves) and cuts p99 from 63 to 22 ms; on the exact rows it moves solutions to another
-  equilibrium, so it is off by default. The interior point runs warm first
-  (:data:`WARM_INTERIOR`: a small barrier from the start itself), then cold: on 1,182 replayed
-  warm solves of the linearized game the warm one cut p95 from 10.3 to 7.9 ms, and of the 5
-  solutions it moved 4 lie closer to the shifted start than the cold one's (docs/realtime.md).
+  interior point. With ``warm_newton_iter`` (the racing game passes it on every warm solve)
+  the first Newton stage stops after that many iterations and the interior point follows from
+  the start, warm first (:data:`WARM_INTERIOR`: a small barrier from the start itself), then
+  cold. Measured on replayed warm solves of the racing game (docs/realtime.md): with linearized
+  collision rows it keeps 1,176 of 1,182 solutions and cuts p95 from 10.3 to 7.9 ms; with the
+  exact rows it keeps 1,152 of 1,197 and cuts the mean from 7.0 to 4.4 ms and p99 from 88 to
+  28 ms. With the cold interior point alone after the capped Newton, the exact rows' moved
+  solutions had halved the normalized pair's Monte Carlo wins; with the warm one first the
+  rates move by less (the normalized ego +3.7 points on 1,000 races).
   No uncapped Newton stage follows: where both the capped Newton and the interior point
   failed, Newton from the same start solved 1 of 1,184 replayed solves and crawled for up
   to 800 ms (three cars) before the fallback stages.
