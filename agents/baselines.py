@@ -33,6 +33,9 @@ from gne_racing_env.racing.vehicle import VehicleParams
 from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
 from .gne_mpc import GNEMPCAgent
 
+#: Natural-residual tolerance (inf-norm) of :class:`BestResponseMPC`'s warm solves.
+WARM_TOL = 1e-8
+
 
 class BestResponseMPC:
     """Car ``car``'s best response to fixed trajectories of the other cars of ``game``.
@@ -126,10 +129,6 @@ class BestResponseMPC:
                         status="guess", residual=np.inf, iterations=0, solve_time=0.0, method="guess")
 
 
-#: Natural-residual tolerance (inf-norm) of :class:`BestResponseMPC`'s warm solves.
-WARM_TOL = 1e-8
-
-
 def constant_speed_positions(game: RacingGame, car: str, x: np.ndarray) -> np.ndarray:
     """Positions ``(N, 2)`` (m) at ``k = 1..N`` of ``car`` driving on at speed ``v`` in its lane ``e_y``."""
     k = np.arange(1, game.horizon + 1)
@@ -142,7 +141,7 @@ class _BestResponseAgent(MPCAgent):
 
     def __init__(self, agent_id: str, game: RacingGame):
         super().__init__(agent_id, game)
-        self._previous: dict[str, Solution] = {}
+        self._previous: dict[str, Solution | np.ndarray] = {}  # a plan alone after a failure
 
     def _forget(self) -> None:
         self._previous = {}
