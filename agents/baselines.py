@@ -92,10 +92,16 @@ class BestResponseMPC:
               guess: np.ndarray | Solution | None = None) -> tuple[bool, Solution, float]:
         """``(success, solution, seconds)`` for the 6-state ``x0`` and the others' positions ``(N, 2)``
         each (k = 1..N); ``solution.x[car]`` is the plan ``z``. ``guess``: a :class:`Solution` (a warm
-        solve first), a primal ``z`` or ``None`` (IPOPT only, from ``z`` or the lane-keeping rollout)."""
+        solve first), a primal ``z`` or ``None`` (IPOPT only, from ``z`` or the lane-keeping rollout).
+        Raises ``ValueError`` for non-finite or malformed ``x0`` or positions."""
         start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
-        p = np.concatenate([x0] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
+        p = np.concatenate([x0.reshape(-1)] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
+        if x0.shape != (6,) or len(others) != self.n_others or p.size != 6 + 2 * self.model.horizon * self.n_others:
+            raise ValueError(f"BestResponseMPC.solve: x0 must be a 6-state and others {self.n_others} arrays of "
+                             f"({self.model.horizon}, 2) positions; got x0 {x0.shape}, {len(others)} others")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("BestResponseMPC.solve: x0 and the others' positions must be finite")
         if isinstance(guess, Solution) and self.warm:
             sol = self.gnep.solve(params={"x0": x0, "others": p[6:]}, initial_guess=guess, tol=WARM_TOL,
                                   warm_newton_iter=WARM_NEWTON_ITER, fallbacks=False)

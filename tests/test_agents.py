@@ -175,6 +175,10 @@ def test_the_best_response_warm_solve_is_ipopts_solution_one_step_later(games):
     ok, cold, _ = planner.solve(x_next, [ego(1.1)], planner.shift(first).x["car_1"])
     assert ok and cold.method == "guess"
     np.testing.assert_allclose(warm.x["car_1"], cold.x["car_1"], atol=1e-5)
+    for bad_x0, bad_others in ((np.full(6, np.nan), [ego(1.1)]), (x_next[:4], [ego(1.1)]), (x_next, [ego(1.1)[:3]]),
+                               (x_next, [])):
+        with pytest.raises(ValueError, match="BestResponseMPC.solve"):
+            planner.solve(bad_x0, bad_others, planner.shift(first))
     shifted = planner.shift(first)
     assert shifted.equality_multipliers["car_1"].size == planner.n_dynamics
     np.testing.assert_array_equal(shifted.equality_multipliers["car_1"][:-4],
