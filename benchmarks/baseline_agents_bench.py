@@ -23,6 +23,7 @@ import numpy as np
 from agents import GNEMPCAgent
 from agents.base import EGO, OPPONENT, closed_loop_config
 from agents.baselines import BlindMPCAgent, IBRAgent
+from gne_racing_env.commands.options import check_output_file
 from gne_racing_env.envs.racing_env import parallel_env
 from gne_racing_env.racing.game import COLLISION_MODELS
 from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
@@ -99,8 +100,11 @@ def main(argv=None) -> None:
         parser.error(f"--agents: unknown {unknown}; choose from {', '.join(AGENTS)}")
     if args.races < 1:
         parser.error("--races must be at least 1")
-    if args.json is not None and not args.json.parent.is_dir():
-        parser.error(f"--json: directory {args.json.parent} does not exist")
+    if args.json is not None:
+        try:
+            check_output_file(args.json, "--json")
+        except ValueError as exc:
+            parser.error(str(exc))
     rows = [run(kind, warm, args.races, args.seed, args.collision) for kind in kinds for warm in (True, False)]
     print(table(rows))
     if args.json is not None:
