@@ -24,17 +24,19 @@ import numpy as np
 
 from gne_racing_env.checks import positive_int
 from gne_racing_env.games import GNEP, Solution
-from gne_racing_env.games.ipopt import ipopt_solver
+from gne_racing_env.games.ipopt import Deadline, ipopt_solver
 from gne_racing_env.racing.game import WARM_NEWTON_ITER, GameConfig, RacingGame
 from gne_racing_env.racing.horizon import LANE_ROWS, shift_blocks
 from gne_racing_env.racing.track import Track
 from gne_racing_env.racing.vehicle import VehicleParams
 
 from .base import CLOSED_LOOP_GAME, MPCAgent, Plan, agent_game
-from .gne_mpc import GNEMPCAgent
+from .gne_mpc import BUDGET_RESERVE, VM_BUDGET_FACTOR, GNEMPCAgent
 
 #: Natural-residual tolerance (inf-norm) of :class:`BestResponseMPC`'s warm solves.
 WARM_TOL = 1e-8
+#: The time limit (s) of a solve whose budget is spent (the solvers take only positive limits).
+_AT_ONCE = 1e-9
 
 
 class BestResponseMPC:
@@ -54,6 +56,10 @@ class BestResponseMPC:
     - cold (no guess or a primal one), or when the warm solve fails: IPOPT through CasADi from the
       guess (default the lane-keeping rollout), compiled to C in the background
       (:class:`~gne_racing_env.games.jit.CompiledNlpsol`).
+
+    A ``time_limit`` (wall seconds) bounds both: the warm solve stops at it, IPOPT gets what is
+    left and stops at it too (an iteration callback, :class:`~gne_racing_env.games.ipopt.Deadline`);
+    the solution's ``status`` is then ``"time_limit"``.
 
     Measured on 300 blind-MPC steps of five paper_mc races (docs/realtime.md, "Seventeenth round"):
     IPOPT from the shifted plan took a median 6.8 ms (14 iterations), the warm solve 1.0 ms, and the
@@ -83,17 +89,20 @@ class BestResponseMPC:
         self.gnep.add_bounds(car, model.lb, model.ub)
         self.gnep.compiled()  # the MCP built now, not inside a race step
         nlp = {"x": z, "p": ca.vertcat(x0, others), "f": cost, "g": ca.vertcat(dyn, lane, *collision)}
-        self.solver = ipopt_solver(f"best_response_{car}", nlp, compiled=True, tol=1e-8, max_iter=200)
+        self.deadline = Deadline()
+        self.solver = ipopt_solver(f"best_response_{car}", nlp, self.deadline, compiled=True, tol=1e-8, max_iter=200)
         self.n_dynamics, self.n_lane = dyn.numel(), lane.numel()
         self.lbg = np.concatenate([np.zeros(dyn.numel()), np.full(lane.numel() + len(collision), -np.inf)])
         self.ubg = np.zeros(dyn.numel() + lane.numel() + len(collision))
 
-    def solve(self, x0: np.ndarray, others: Sequence[np.ndarray],
-              guess: np.ndarray | Solution | None = None) -> tuple[bool, Solution, float]:
+    def solve(self, x0: np.ndarray, others: Sequence[np.ndarray], guess: np.ndarray | Solution | None = None,
+              time_limit: float | None = None) -> tuple[bool, Solution, float]:
         """``(success, solution, seconds)`` for the 6-state ``x0`` and the others' positions ``(N, 2)``
-        each (k = 1..N); ``solution.x[car]`` is the plan ``z``. ``guess``: a :class:`Solution` (a warm
-        solve first), a primal ``z`` or ``None`` (IPOPT only, from ``z`` or the lane-keeping rollout).
-        Raises ``ValueError`` for non-finite or malformed ``x0`` or positions."""
+        each (k = 1..N); ``solution.x[car]`` is the plan ``z`` and ``solution.status`` says how it ended
+        (``"solved"``, ``"failed"`` or ``"time_limit"``). ``guess``: a :class:`Solution` (a warm solve
+        first), a primal ``z`` or ``None`` (IPOPT only, from ``z`` or the lane-keeping rollout).
+        ``time_limit``: wall seconds for the whole call (``None``: none). Raises ``ValueError`` for
+        non-finite or malformed ``x0`` or positions."""
         start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
         p = np.concatenate([x0.reshape(-1)] + [np.asarray(q, dtype=float).reshape(-1) for q in others])
@@ -104,16 +113,20 @@ class BestResponseMPC:
             raise ValueError("BestResponseMPC.solve: x0 and the others' positions must be finite")
         if isinstance(guess, Solution) and self.warm:
             sol = self.gnep.solve(params={"x0": x0, "others": p[6:]}, initial_guess=guess, tol=WARM_TOL,
-                                  warm_newton_iter=WARM_NEWTON_ITER, fallbacks=False)
-            if sol.converged:
-                return True, sol, time.perf_counter() - start
+                                  warm_newton_iter=WARM_NEWTON_ITER, fallbacks=False,
+                                  time_limit=None if time_limit is None else max(time_limit, _AT_ONCE))
+            if sol.converged or sol.status == "time_limit":
+                return sol.converged, sol, time.perf_counter() - start
         if isinstance(guess, Solution):
             guess = guess.x[self.car]
         z0 = self.model.lane_keeping_rollout(x0) if guess is None else guess
+        self.deadline.start(None if time_limit is None else time_limit - (time.perf_counter() - start))
         r = self.solver(x0=z0, p=p, lbx=self.model.lb, ubx=self.model.ub, lbg=self.lbg, ubg=self.ubg)
-        ok = bool(self.solver.stats()["success"])
-        return ok, self._kkt_point(np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1)), \
-            time.perf_counter() - start
+        stats = self.solver.stats()
+        status = "solved" if stats["success"] else "time_limit" if stats["return_status"] == "User_Requested_Stop" \
+            else "failed"
+        sol = self._kkt_point(np.asarray(r["x"]).reshape(-1), np.asarray(r["lam_g"]).reshape(-1), status)
+        return status == "solved", sol, time.perf_counter() - start
 
     def shift(self, sol: Solution) -> Solution:
         """Warm start one step later: the plan shifted (:meth:`CarHorizon.shift`) and every per-step
@@ -125,14 +138,15 @@ class BestResponseMPC:
         return self._guess(self.model.shift(sol.x[self.car]),
                            shift_blocks(sol.equality_multipliers[self.car], self.n_dynamics // N), lam)
 
-    def _kkt_point(self, z: np.ndarray, lam_g: np.ndarray) -> Solution:
-        """IPOPT's primal and constraint multipliers as a guess of the warm solve."""
-        return self._guess(z, lam_g[:self.n_dynamics], np.maximum(lam_g[self.n_dynamics:], 0.0))
+    def _kkt_point(self, z: np.ndarray, lam_g: np.ndarray, status: str) -> Solution:
+        """IPOPT's primal and constraint multipliers (a guess of the next warm solve), ended ``status``."""
+        return self._guess(z, lam_g[:self.n_dynamics], np.maximum(lam_g[self.n_dynamics:], 0.0), status, "ipopt")
 
-    def _guess(self, z: np.ndarray, mu: np.ndarray, lam: np.ndarray) -> Solution:
+    def _guess(self, z: np.ndarray, mu: np.ndarray, lam: np.ndarray, status: str = "guess",
+               method: str = "guess") -> Solution:
         return Solution(x={self.car: z}, sigma=np.zeros(0), multipliers={}, equality_multipliers={self.car: mu},
-                        inequality_multipliers={self.car: lam}, factors={}, params={}, converged=False,
-                        status="guess", residual=np.inf, iterations=0, solve_time=0.0, method="guess")
+                        inequality_multipliers={self.car: lam}, factors={}, params={}, converged=status == "solved",
+                        status=status, residual=np.inf, iterations=0, solve_time=0.0, method=method)
 
 
 def constant_speed_positions(game: RacingGame, car: str, x: np.ndarray) -> np.ndarray:
@@ -143,10 +157,20 @@ def constant_speed_positions(game: RacingGame, car: str, x: np.ndarray) -> np.nd
 
 
 class _BestResponseAgent(MPCAgent):
-    """An MPC agent whose plans are best responses (shared by the blind and IBR agents)."""
+    """An MPC agent whose plans are best responses (shared by the blind and IBR agents).
 
-    def __init__(self, agent_id: str, game: RacingGame):
+    ``time_limit``: the per-step budget (wall seconds) shared by every best response of one step,
+    as :class:`GNEMPCAgent`'s: ``None`` (default) is the step ``dt`` (0.1 s) once the planners run
+    compiled, :data:`~agents.gne_mpc.VM_BUDGET_FACTOR` steps before; ``math.inf`` none (the studies:
+    their races then do not depend on the machine). A plan stopped by it has status
+    ``"time_limit"`` (counted in ``stats.time_limits``) and the agent falls back.
+    """
+
+    def __init__(self, agent_id: str, game: RacingGame, time_limit: float | None = None):
         super().__init__(agent_id, game)
+        if time_limit is not None and not time_limit > 0:
+            raise ValueError(f"time_limit must be > 0 seconds or None, got {time_limit!r}")
+        self.time_limit = time_limit
         self._previous: dict[str, Solution | np.ndarray] = {}  # a plan alone after a failure
 
     def _forget(self) -> None:
@@ -163,6 +187,21 @@ class _BestResponseAgent(MPCAgent):
             return planner.shift(previous)
         return None if previous is None else planner.model.shift(previous)
 
+    def _planners(self) -> list[BestResponseMPC]:
+        raise NotImplementedError
+
+    def budget(self) -> float:
+        """This step's time budget in seconds (see ``time_limit``)."""
+        if self.time_limit is not None:
+            return float(self.time_limit)
+        compiled = all(p.solver.compiled and p.gnep.compiled().mcp.compiled for p in self._planners())
+        return self.game.dt * (1.0 if compiled else VM_BUDGET_FACTOR)
+
+    def _left(self, begin: float) -> float:
+        """What is left (s) of the budget of a step begun at ``begin`` (``perf_counter``), keeping
+        :data:`~agents.gne_mpc.BUDGET_RESERVE` for the work after a stopped solve."""
+        return self.budget() - BUDGET_RESERVE - (time.perf_counter() - begin)
+
     def _failed(self) -> None:
         """After a failed plan the next step starts IPOPT from the last good plans, without the warm
         solve: measured on five blind-MPC races, failures come in runs (the car cannot keep clear of
@@ -176,15 +215,20 @@ class BlindMPCAgent(_BestResponseAgent):
 
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
-                 config: GameConfig = CLOSED_LOOP_GAME, game: RacingGame | None = None):
-        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
+                 config: GameConfig = CLOSED_LOOP_GAME, game: RacingGame | None = None,
+                 time_limit: float | None = None):
+        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game), time_limit)
         self.planner = BestResponseMPC(self.game, agent_id)
 
+    def _planners(self) -> list[BestResponseMPC]:
+        return [self.planner]
+
     def _plan(self, x) -> Plan:
+        begin = time.perf_counter()
         others = [c for c in self.game.players if c != self.agent_id]
         predicted = {c: constant_speed_positions(self.game, c, x[c]) for c in others}
         ok, sol, seconds = self.planner.solve(x[self.agent_id], [predicted[c] for c in others],
-                                              self._guess(self.planner))
+                                              self._guess(self.planner), self._left(begin))
         if ok:
             self._previous[self.agent_id] = sol
         else:
@@ -192,7 +236,7 @@ class BlindMPCAgent(_BestResponseAgent):
         z = sol.x[self.agent_id]
         positions = {c: np.vstack([x[c][4:6], predicted[c]]) for c in others}
         positions[self.agent_id] = self._positions(self.agent_id, z, x[self.agent_id])
-        status = "solved" if ok else "nlp_failed"
+        status = "solved" if ok else "time_limit" if sol.status == "time_limit" else "nlp_failed"
         return Plan(ok, status, self.game.cars[self.agent_id].inputs(z), positions, seconds)
 
 
@@ -207,12 +251,15 @@ class IBRAgent(_BestResponseAgent):
     def __init__(self, agent_id: str = "car_0", track: Track | str = "L", n_cars: int = 2,
                  vehicle_params: VehicleParams | Sequence[VehicleParams] | None = None,
                  config: GameConfig = CLOSED_LOOP_GAME, max_iterations: int = 5, tol: float = 1e-3,
-                 game: RacingGame | None = None):
-        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game))
+                 game: RacingGame | None = None, time_limit: float | None = None):
+        super().__init__(agent_id, agent_game(track, n_cars, vehicle_params, config, game), time_limit)
         self.max_iterations, self.tol = positive_int("max_iterations", max_iterations), float(tol)
         self.planners = {c: BestResponseMPC(self.game, c) for c in self.game.players}
         self.rounds: list[int] = []
         self.converged = 0
+
+    def _planners(self) -> list[BestResponseMPC]:
+        return list(self.planners.values())
 
     def _plan(self, x) -> Plan:
         cars = self.game.players
@@ -220,12 +267,16 @@ class IBRAgent(_BestResponseAgent):
         plans = {c: constant_speed_positions(self.game, c, x[c]) for c in cars}
         guess = {c: self._guess(self.planners[c]) for c in cars}
         ok = {c: False for c in cars}
-        seconds, rounds, moved = 0.0, 0, np.inf
-        while rounds < self.max_iterations and moved > self.tol:
+        seconds, rounds, moved, begin, stopped = 0.0, 0, np.inf, time.perf_counter(), False
+        while rounds < self.max_iterations and moved > self.tol and not stopped:
             rounds, moved = rounds + 1, 0.0
             for c in order:
-                good, sol, t = self.planners[c].solve(x[c], [plans[o] for o in cars if o != c], guess[c])
+                good, sol, t = self.planners[c].solve(x[c], [plans[o] for o in cars if o != c], guess[c],
+                                                      self._left(begin))
                 seconds += t
+                stopped = sol.status == "time_limit"
+                if stopped:  # the budget is spent: the last round's plans stand
+                    break
                 ok[c] = good
                 if good:
                     new = self._positions(c, sol.x[c], x[c])[1:]
@@ -244,7 +295,8 @@ class IBRAgent(_BestResponseAgent):
             self._failed()
         positions = {c: np.vstack([x[c][4:6], plans[c]]) for c in cars}
         inputs = self.game.cars[me].inputs(guess[me].x[me]) if ok[me] else np.zeros((self.game.horizon, 2))
-        return Plan(ok[me], "solved" if ok[me] else "nlp_failed", inputs, positions, seconds)
+        status = "solved" if ok[me] else "time_limit" if stopped else "nlp_failed"
+        return Plan(ok[me], status, inputs, positions, seconds)
 
 
 class NormalizedAgent(GNEMPCAgent):

@@ -111,13 +111,14 @@ class Opponent:
     Args:
         agent_id: the opponent's car; track: a :class:`Track`; vehicle_params: one per car;
         game: an optional :class:`RacingGame` to share with the ego's GNE-MPC agent;
-        time_limit: the GNE-MPC agent's per-step budget (:class:`GNEMPCAgent`; the studies
-            pass ``math.inf`` so that their races do not depend on the machine's load).
+        time_limit: the GNE-MPC and blind agents' per-step budget (:class:`GNEMPCAgent`; the
+            studies pass ``math.inf`` so that their races do not depend on the machine's load).
     """
 
     def __init__(self, agent_id: str, track, vehicle_params, game=None, time_limit: float | None = None):
         self.gne = GNEMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=game, time_limit=time_limit)
-        self.blind = BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=self.gne.game)
+        self.blind = BlindMPCAgent(agent_id, track=track, vehicle_params=vehicle_params, game=self.gne.game,
+                                   time_limit=time_limit)
         self._rl, self._rl_args = None, (agent_id, track, vehicle_params)
         self.spec = OpponentSpec("normalized", 1.0, 1.0)
         self.step_count = 0

@@ -8,13 +8,17 @@ plans that failed and, for IBR, the rounds per step and the steps that converged
 twice: with its best responses solved warm as an MCP (the default, :class:`~agents.BestResponseMPC`)
 and with IPOPT only (``warm=False``, the baseline); the ratios are warm over IPOPT.
 
+``--time-budget`` is the baselines' per-step budget (default: none, ``math.inf``; the agents' own
+default is the step, 0.1 s).
+
     python benchmarks/baseline_agents_bench.py [--agents blind,ibr] [--races 5] [--seed 0]
-        [--collision linearized] [--json PATH]
+        [--collision linearized] [--time-budget S] [--json PATH]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -31,13 +35,15 @@ from gne_racing_env.racing.scenarios import PAPER_MC_V_MAX
 AGENTS = {"blind": BlindMPCAgent, "ibr": IBRAgent}
 
 
-def run(kind: str, warm: bool, races: int, seed: int, collision: str, steps: int = 60) -> dict:
+def run(kind: str, warm: bool, races: int, seed: int, collision: str, time_budget: float = math.inf,
+        steps: int = 60) -> dict:
     """Race ``races`` starts (seeds ``seed, seed + 1, ...``) against the baseline ``kind`` (its best
     responses warm as an MCP, or IPOPT only); its figures."""
     env = parallel_env(track="L", n_cars=2, v_max=PAPER_MC_V_MAX, max_steps=steps)
     config = closed_loop_config(collision)
     ego = GNEMPCAgent(EGO, track=env.track, vehicle_params=env.params, config=config, alpha=1.0)
-    baseline = AGENTS[kind](OPPONENT, track=env.track, vehicle_params=env.params, config=config)
+    baseline = AGENTS[kind](OPPONENT, track=env.track, vehicle_params=env.params, config=config,
+                            time_limit=time_budget)
     ego.game.wait_compiled()
     planners = baseline.planners.values() if kind == "ibr" else [baseline.planner]
     for planner in planners:  # compiled code first, as the GNE agent's
@@ -64,7 +70,8 @@ def run(kind: str, warm: bool, races: int, seed: int, collision: str, steps: int
     out = {"agent": kind, "solver": "warm MCP, IPOPT" if warm else "IPOPT only", "races": races, "calls": int(ms.size), "mean": float(ms.mean()),
            "median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)),
            "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
-           "solves": baseline.stats.solves, "failures": baseline.stats.failures}
+           "solves": baseline.stats.solves, "failures": baseline.stats.failures,
+           "time_limits": baseline.stats.time_limits}
     if kind == "ibr":
         out.update(rounds=float(np.mean(baseline.rounds)), converged=baseline.converged, steps=len(baseline.rounds))
     return out
@@ -80,7 +87,8 @@ def table(rows: list[dict]) -> str:
             ibr = f"{r['rounds']:.2f} ({r['converged']}/{r['steps']})" if "rounds" in r else "–"
             ratio = " / ".join(f"{r[k] / ipopt[k]:.2f}x" for k in ("mean", "median", "p95")) if r is warm else "–"
             lines.append(f"| {r['agent']} | {r['solver']} | {r['calls']} | {r['mean']:.1f} | {r['median']:.1f} | "
-                         f"{r['p95']:.1f} | {r['p99']:.1f} | {r['max']:.0f} | {r['failures']} of {r['solves']} | "
+                         f"{r['p95']:.1f} | {r['p99']:.1f} | {r['max']:.0f} | {r['failures']} of {r['solves']} "
+                         f"({r['time_limits']} at the budget) | "
                          f"{ibr} | {ratio} |")
     return "\n".join(lines)
 
@@ -92,6 +100,8 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first start")
     parser.add_argument("--collision", choices=COLLISION_MODELS, default="linearized",
                         help="the GNE agent's collision rows")
+    parser.add_argument("--time-budget", type=float, default=math.inf,
+                        help="the baselines' per-step budget in seconds (default: none)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args(argv)
     kinds = [k.strip() for k in args.agents.split(",") if k.strip()]
@@ -105,7 +115,10 @@ def main(argv=None) -> None:
             check_output_file(args.json, "--json")
         except ValueError as exc:
             parser.error(str(exc))
-    rows = [run(kind, warm, args.races, args.seed, args.collision) for kind in kinds for warm in (True, False)]
+    if not args.time_budget > 0:
+        parser.error("--time-budget must be > 0 seconds")
+    rows = [run(kind, warm, args.races, args.seed, args.collision, args.time_budget)
+            for kind in kinds for warm in (True, False)]
     print(table(rows))
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1))

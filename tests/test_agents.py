@@ -1,4 +1,5 @@
 """GNE-MPC agents and baselines: closed-loop races, start checks, fallbacks, plans."""
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -6,6 +7,7 @@ import pytest
 
 from agents import BestResponseMPC, BlindMPCAgent, GNEMPCAgent, IBRAgent, NormalizedAgent
 from agents.baselines import WARM_TOL, constant_speed_positions
+from agents.gne_mpc import VM_BUDGET_FACTOR
 from gne_racing_env.games import Solution
 from gne_racing_env import parallel_env
 from gne_racing_env.racing.game import RacingGame
@@ -167,13 +169,13 @@ def test_the_best_response_warm_solve_is_ipopts_solution_one_step_later(games):
     x = frenet_state(track, 2.0, 0.3, -0.1)
     ego = lambda s: constant_speed_positions(game, "car_0", frenet_state(track, 1.0, s, 0.15))
     ok, first, _ = planner.solve(x, [ego(1.0)])
-    assert ok and first.method == "guess"  # IPOPT: no warm start yet
+    assert ok and first.method == "ipopt" and first.status == "solved"  # no warm start yet
     x_next = game.cars["car_1"].frenet_states(first.x["car_1"], x)[1]
     x_next = frenet_state(track, x_next[0], x_next[2], x_next[3], x_next[1])
     ok, warm, _ = planner.solve(x_next, [ego(1.1)], planner.shift(first))
     assert ok and warm.method.startswith("auto") and warm.residual <= WARM_TOL
     ok, cold, _ = planner.solve(x_next, [ego(1.1)], planner.shift(first).x["car_1"])
-    assert ok and cold.method == "guess"
+    assert ok and cold.method == "ipopt"
     np.testing.assert_allclose(warm.x["car_1"], cold.x["car_1"], atol=1e-5)
     for bad_x0, bad_others in ((np.full(6, np.nan), [ego(1.1)]), (x_next[:4], [ego(1.1)]), (x_next, [ego(1.1)[:3]]),
                                (x_next, [])):
@@ -199,6 +201,22 @@ def test_after_a_failed_plan_the_blind_mpc_restarts_ipopt_from_its_last_good_pla
     previous = agent._previous["car_1"]
     assert isinstance(previous, np.ndarray)  # the plan only: the next guess is primal, IPOPT first
     assert isinstance(agent._guess(agent.planner), np.ndarray)
+
+
+@pytest.mark.parametrize("kind", [BlindMPCAgent, IBRAgent])
+def test_the_baselines_stop_at_their_time_budget(games, kind):
+    game = games["straight"]
+    track = game.track
+    states = {"car_0": frenet_state(track, 1.0, 1.0, 0.15), "car_1": frenet_state(track, 2.0, 0.3, -0.1)}
+    agent = kind("car_1", game=game, time_limit=1e-4)
+    u = agent.act(states)
+    assert agent.stats.last_status == "fallback_brake" and agent.stats.time_limits == 1 and np.all(np.isfinite(u))
+    compiled = all(p.solver.compiled and p.gnep.compiled().mcp.compiled for p in agent._planners())
+    assert kind("car_1", game=game).budget() == pytest.approx(game.dt * (1.0 if compiled else VM_BUDGET_FACTOR))
+    assert kind("car_1", game=game, time_limit=math.inf).budget() == math.inf
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match="time_limit"):
+            kind("car_1", game=game, time_limit=bad)
 
 
 def test_ibr_converges_to_mutual_best_responses_on_the_straight(games):
