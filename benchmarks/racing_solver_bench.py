@@ -62,6 +62,14 @@ def _record(sol, wall, cpu, certified=None):
     return (sol.converged, sol.solve_time, wall, cpu, certified, sol.iterations)
 
 
+def _certified(game, sol, certify: bool):
+    """The table's certificate entry: ``None`` without certificates, ``False`` for an unsolved
+    ``sol``, else whether ``game.verify`` finds no best-response gap."""
+    if not certify:
+        return None
+    return bool(sol.converged and game.verify(sol).is_equilibrium)
+
+
 def _row(name, records, baseline_median=None):
     solved = np.array([r[0] for r in records], dtype=bool)
     t, wall, cpu = (np.array([r[i] for r in records]) * 1e3 for i in (1, 2, 3))
@@ -111,8 +119,7 @@ def main(argv=None) -> int:
             overlapping += 1
             start = sample_reliability_start(track, rng)
         cold, wall, cpu = _timed(game.solve, start, **opts)
-        ok_cert = game.verify(cold).is_equilibrium if (certify and cold.converged) else None
-        rows["cold"].append(_record(cold, wall, cpu, ok_cert if cold.converged else (False if certify else None)))
+        rows["cold"].append(_record(cold, wall, cpu, _certified(game, cold, certify)))
         lane, wall, cpu = _timed(lambda: game.solve(start, initial_guess=game.lane_keeping_start(start), **opts))
         rows["MCP alone (lane-keeping start)"].append(_record(lane, wall, cpu))
         if not lane.converged:
@@ -122,8 +129,7 @@ def main(argv=None) -> int:
             continue
         nxt = {c: game.cars[c].vehicle.step(start[c], cold.inputs[c][0]) for c in game.players}
         warm, wall, cpu = _timed(lambda: game.solve(nxt, initial_guess=game.shift(cold, nxt), **opts))
-        ok_cert = game.verify(warm).is_equilibrium if (certify and warm.converged) else None
-        rows["warm"].append(_record(warm, wall, cpu, ok_cert if warm.converged else (False if certify else None)))
+        rows["warm"].append(_record(warm, wall, cpu, _certified(game, warm, certify)))
         retry, spent = warm, np.array([warm.solve_time, wall, cpu])
         if not warm.converged:
             failures.append((i, "warm", warm.status, warm.residual))
@@ -132,25 +138,21 @@ def main(argv=None) -> int:
         rows["warm, cold retry"].append((retry.converged, *spent, None, retry.iterations))
         fast, wall, cpu = _timed(lambda: game.warm_solve(nxt, game.shift(cold, nxt), factors=factors,
                                                          tol=args.tol, time_limit=args.time_limit))
-        ok_cert = game.verify(fast).is_equilibrium if (certify and fast.converged) else None
-        rows["warm, real-time"].append(_record(fast, wall, cpu, ok_cert if fast.converged else (False if certify else None)))
+        rows["warm, real-time"].append(_record(fast, wall, cpu, _certified(game, fast, certify)))
         if fast.converged and warm.converged and not np.allclose(game.gnep.pack_x(fast.solution.x),
                                                                  game.gnep.pack_x(warm.solution.x), atol=1e-4):
             other_equilibrium += 1
         vm, wall, cpu = _timed(lambda: vm_game.solve(nxt, initial_guess=vm_game.shift(cold, nxt), **opts))
         rows["warm, CasADi VM"].append(_record(vm, wall, cpu))
         lin_cold, wall, cpu = _timed(linearized.solve, start, **opts)
-        rows["cold, linearized rows"].append(_record(lin_cold, wall, cpu, (linearized.verify(lin_cold).is_equilibrium
-                                                                          if lin_cold.converged else False)
-                                                    if certify else None))
+        rows["cold, linearized rows"].append(_record(lin_cold, wall, cpu, _certified(linearized, lin_cold, certify)))
         if not lin_cold.converged:
             failures.append((i, "cold, lin.", lin_cold.status, lin_cold.residual))
             continue
-        nxt = {c: game.cars[c].vehicle.step(start[c], lin_cold.inputs[c][0]) for c in game.players}
-        lin, wall, cpu = _timed(lambda: linearized.solve(nxt, initial_guess=linearized.shift(lin_cold, nxt), **opts))
-        rows["warm, linearized rows"].append(_record(lin, wall, cpu, (linearized.verify(lin).is_equilibrium
-                                                                     if lin.converged else False)
-                                                    if certify else None))
+        lin_next = {c: game.cars[c].vehicle.step(start[c], lin_cold.inputs[c][0]) for c in game.players}
+        lin, wall, cpu = _timed(lambda: linearized.solve(lin_next, initial_guess=linearized.shift(lin_cold, lin_next),
+                                                         **opts))
+        rows["warm, linearized rows"].append(_record(lin, wall, cpu, _certified(linearized, lin, certify)))
         if not lin.converged:
             failures.append((i, "warm, lin.", lin.status, lin.residual))
 

@@ -594,8 +594,9 @@ class RacingGame:
         ``solution`` (continuation in the factors); linearized collision rows are linearized
         at its positions. A warm ``auto`` solve caps its first Newton stage at
         :data:`WARM_NEWTON_ITER` iterations, then runs the interior point warm from the same start
-        (:func:`~gne_racing_env.games.solvers.solve_mcp`). ``tol``: MCP natural residual (inf-norm); ``fallbacks=False``: ``auto``
-        without its fallback stages (for a caller with a better second attempt, e.g. a cold start).
+        (:func:`~gne_racing_env.games.solvers.solve_mcp`). ``tol``: MCP natural residual
+        (inf-norm); ``fallbacks=False``: ``auto`` without its fallback stages (for a caller with a
+        better second attempt, e.g. a cold start).
         ``time_limit``: wall seconds for the whole solve, a cold start's IPOPT included (stopped at
         the limit). A failed solve comes back with ``converged=False`` and a ``status``; a cold
         start whose NLP IPOPT found infeasible or stopped at ``time_limit`` (:meth:`cold_start`)
