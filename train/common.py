@@ -93,8 +93,9 @@ def build_callbacks(total: int, out: Path, n_envs: int, minutes: float | None, p
 
 def learn_and_save(model, venv, total: int, callbacks, path: Path, summary: dict, hyper: dict) -> dict:
     """Train ``model`` for ``total`` steps (``venv`` closed whatever happens), save it to ``path``
-    and ``summary`` -- completed with the PPO settings ``hyper``, ``steps_done``, ``seconds`` and
-    ``steps_per_second`` -- to ``path.with_suffix(".json")``; return the completed summary."""
+    and ``summary`` -- completed with the PPO settings ``hyper``, ``steps_done`` (the policy's
+    total), ``seconds`` and ``steps_per_second`` (this run's steps: a resumed policy's
+    ``steps_before`` are not counted) -- to ``path.with_suffix(".json")``; return the completed summary."""
     start = time.monotonic()
     try:
         model.learn(total_timesteps=total, callback=callbacks, reset_num_timesteps=False)
@@ -105,6 +106,6 @@ def learn_and_save(model, venv, total: int, callbacks, path: Path, summary: dict
     summary = {**summary, "ppo": {k: v for k, v in hyper.items() if k != "policy_kwargs"},
                "net_arch": hyper["policy_kwargs"]["net_arch"], "log_std_init": hyper["policy_kwargs"]["log_std_init"],
                "steps_done": int(model.num_timesteps), "seconds": round(seconds, 1),
-               "steps_per_second": round(model.num_timesteps / max(seconds, 1e-9), 2)}
+               "steps_per_second": round((model.num_timesteps - summary.get("steps_before", 0)) / max(seconds, 1e-9), 2)}
     path.with_suffix(".json").write_text(json.dumps(summary, indent=2))
     return summary
