@@ -91,7 +91,7 @@ INFORMATIVE_NATS = 0.01
 #: The natural-residual tolerance of the continuation solves (``continuation=True``; at least
 #: ``tol``). They predict inputs, and the filter compares those with ``input_noise`` (3 mrad of
 #: steering): measured on the alpha_id bench's 20 starts, 1e-4 instead of 1e-6 gives the same
-#: estimates at a 0.78x update time, and 1e-3 is no faster (README, "Reading the opponent").
+#: estimates at a 0.78x update time, and 1e-3 is no faster (docs/reading_the_opponent.md).
 CONTINUATION_TOL = 1e-4
 #: Newton iterations a continuation solve may take (``continuation=True``); one that has not
 #: converged by then ends its direction of the walk, without the MCP portfolio's interior point.
@@ -99,13 +99,13 @@ CONTINUATION_TOL = 1e-4
 #: iterations, and the 7% that do not cost the portfolio 20 ms each in its interior point. On the
 #: alpha_id bench's 100 starts per kind the update mean falls to 0.75-0.9x and its p99 to half,
 #: err@1 s moves by at most 0.05, and the 90% coverage for alpha 0.05 and 0.2 rises from 91-94% to
-#: 98-99%: the portfolio's rescues narrowed those intervals (README, "Reading the opponent").
+#: 98-99%: the portfolio's rescues narrowed those intervals (docs/reading_the_opponent.md).
 CONTINUATION_NEWTON_ITER = 15
 #: ``min_weight``'s default: while the collision rows are active, the replicas below this
 #: posterior weight copy the nearest solved replica's prediction instead of solving.
 MIN_WEIGHT = 0.02
 #: ``min_weight``'s default with ``continuation=True``, whose walk steps over the points below
-#: it. Measured on the alpha_id bench (README, "Reading the opponent"): against 0.02 and a walk
+#: it. Measured on the alpha_id bench (docs/reading_the_opponent.md): against 0.02 and a walk
 #: through every grid point on its way, the update takes 0.5-0.74x the time (100 starts per
 #: opponent kind: 1.3-2.7 ms for the GNE opponents, 1.7-3.5 ms in a slower hour), err@1 s stays
 #: within 0.06 of the old one and coverage within two races. 0.2 learns nothing: it lies above
@@ -240,7 +240,7 @@ class AlphaEstimator:
         The median minimizes the expected ``|log alpha_hat - log alpha|``, the error the
         alpha_id bench scores. Measured there (100 starts per opponent kind): err@1 s 0.04-0.36
         against 0.09-0.44 for the posterior geometric mean, which is pulled toward the prior's
-        centre by the weight left in the far cells (README, "Reading the opponent").
+        centre by the weight left in the far cells (docs/reading_the_opponent.md).
         """
         return self._quantile(0.5)
 

@@ -145,7 +145,7 @@ class AlphaSelectEnv(gymnasium.Env):
         collision: the racing game's collision rows, ``"exact"`` or ``"linearized"``
             (:class:`~gne_racing_env.racing.game.GameConfig`; linearized races are about twice as fast).
         continuation: ``v1`` only: the estimator predicts the interacting steps by continuation in
-            alpha (``AlphaEstimator(continuation=True)``, cheaper; see the README's estimator bench).
+            alpha (``AlphaEstimator(continuation=True)``, cheaper; see docs/reading_the_opponent.md).
 
     Attributes: ``observer`` (its ``estimator``: the ``v1`` :class:`agents.AlphaEstimator`).
     """
