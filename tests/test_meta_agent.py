@@ -162,7 +162,8 @@ def test_ppo_trains_saves_reloads_and_replays(tmp_path):
     _, more = train(steps=96, seed=0, out=tmp_path / "more", n_envs=1, race_steps=6, progress=False,
                     subprocess=False, env="v0", resume=tmp_path / MODEL_NAME)
     assert more["steps_before"] == 96 and more["steps_done"] == 192 and more["ppo"]["n_steps"] == 48
-    assert more["steps_per_second"] == pytest.approx(96 / more["seconds"], rel=0.05)  # this run's 96 steps
+    # this run's 96 steps, not the policy's 192 ("seconds" is rounded to 0.1 s; the run takes seconds)
+    assert more["steps_per_second"] == pytest.approx(96 / more["seconds"], rel=0.1)
     with pytest.raises(ValueError, match="cannot resume"):  # a v0 policy does not fit v1's observation
         train(steps=96, seed=0, out=tmp_path / "v1", n_envs=1, race_steps=6, progress=False, subprocess=False,
               resume=tmp_path / MODEL_NAME)
