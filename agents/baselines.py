@@ -197,10 +197,10 @@ class _BestResponseAgent(MPCAgent):
         compiled = all(p.solver.compiled and p.gnep.compiled().mcp.compiled for p in self._planners())
         return self.game.dt * (1.0 if compiled else VM_BUDGET_FACTOR)
 
-    def _left(self, begin: float) -> float:
-        """What is left (s) of the budget of a step begun at ``begin`` (``perf_counter``), keeping
+    def _deadline(self) -> float:
+        """The ``perf_counter`` time by which a step begun now must end its solves: the budget less
         :data:`~agents.gne_mpc.BUDGET_RESERVE` for the work after a stopped solve."""
-        return self.budget() - BUDGET_RESERVE - (time.perf_counter() - begin)
+        return time.perf_counter() + self.budget() - BUDGET_RESERVE
 
     def _failed(self) -> None:
         """After a failed plan the next step starts IPOPT from the last good plans, without the warm
@@ -224,11 +224,11 @@ class BlindMPCAgent(_BestResponseAgent):
         return [self.planner]
 
     def _plan(self, x) -> Plan:
-        begin = time.perf_counter()
+        deadline = self._deadline()
         others = [c for c in self.game.players if c != self.agent_id]
         predicted = {c: constant_speed_positions(self.game, c, x[c]) for c in others}
         ok, sol, seconds = self.planner.solve(x[self.agent_id], [predicted[c] for c in others],
-                                              self._guess(self.planner), self._left(begin))
+                                              self._guess(self.planner), deadline - time.perf_counter())
         if ok:
             self._previous[self.agent_id] = sol
         else:
@@ -267,12 +267,12 @@ class IBRAgent(_BestResponseAgent):
         plans = {c: constant_speed_positions(self.game, c, x[c]) for c in cars}
         guess = {c: self._guess(self.planners[c]) for c in cars}
         ok = {c: False for c in cars}
-        seconds, rounds, moved, begin, stopped = 0.0, 0, np.inf, time.perf_counter(), False
+        seconds, rounds, moved, deadline, stopped = 0.0, 0, np.inf, self._deadline(), False
         while rounds < self.max_iterations and moved > self.tol and not stopped:
             rounds, moved = rounds + 1, 0.0
             for c in order:
                 good, sol, t = self.planners[c].solve(x[c], [plans[o] for o in cars if o != c], guess[c],
-                                                      self._left(begin))
+                                                      deadline - time.perf_counter())
                 seconds += t
                 stopped = sol.status == "time_limit"
                 if stopped:  # the budget is spent: the last round's plans stand
